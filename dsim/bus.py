@@ -1,0 +1,543 @@
+"""The shared-variable bus of one process: local table, sync engine, discovery, set/meta/snapshot.
+
+Writes go to the local table at once and are marked for the next frame. `end_step()` sends one
+frame with every change since the last one, right away if the last frame left at least one sync
+period ago, else from the flusher thread when the period is up. Receivers decode on zenoh's
+callback thread (bounded work: decode, validate, store) and never block readers; discovery
+queries run on a worker thread, never on the callback thread.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import logging
+import os
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import zenoh
+
+from . import codec, keys
+from .codec import FULL, FrameError
+from .spec import Var, VarError
+
+log = logging.getLogger("dsim.bus")
+
+QUERY_TIMEOUT = 2.0
+PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """A value in the local table with its write time (ns since the epoch) and sequence number."""
+
+    value: Any
+    t_ns: int
+    seq: int
+    incarnation: int = 0
+
+    @property
+    def age(self) -> float:
+        return (time.time_ns() - self.t_ns) * 1e-9
+
+
+@dataclass
+class Peer:
+    """What this process knows about another process of the session."""
+
+    process: str
+    host: str = ""
+    alive: bool = True
+    incarnation: int = -1
+    specs: dict[str, Var] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    subscribed: bool = False
+    pending: deque = field(default_factory=lambda: deque(maxlen=PENDING_FRAMES))
+
+
+def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
+    """A zenoh.Config from dsim's settings: mode, connect, listen, multicast, extra (json5 paths)."""
+    import json
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(settings.get("mode", "peer")))
+    if settings.get("connect"):
+        cfg.insert_json5("connect/endpoints", json.dumps(list(settings["connect"])))
+    cfg.insert_json5("listen/endpoints", json.dumps(list(settings.get("listen") or [])))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(settings.get("multicast", False))))
+    for path, value in (settings.get("extra") or {}).items():
+        cfg.insert_json5(path, json.dumps(value))
+    return cfg
+
+
+class RxStats:
+    """Counters of what this process received, for its health variable."""
+
+    def __init__(self, window: int = 4096) -> None:
+        self.frames = 0
+        self.rejected = 0
+        self.lost = 0
+        self.last_error = ""
+        self.latency_ns = np.zeros(window, np.int64)
+        self._n = 0
+
+    def latency(self, ns: int) -> None:
+        self.latency_ns[self._n % len(self.latency_ns)] = ns
+        self._n += 1
+
+    def latency_us(self) -> tuple[float, float]:
+        n = min(self._n, len(self.latency_ns))
+        if not n:
+            return (float("nan"), float("nan"))
+        p50, p99 = np.percentile(self.latency_ns[:n], [50, 99]) / 1e3
+        return float(p50), float(p99)
+
+
+class Bus:
+    """One process's view of a dsim session."""
+
+    def __init__(self, session: str, process: str, *, host: str = "localhost", zenoh_settings: dict | None = None,
+                 outputs: Iterable[Var] = (), inputs: Iterable[str] = (), period: float = 1e-3,
+                 meta: dict[str, Any] | None = None, observer: bool = False, queue_len: int = 100_000,
+                 max_frame_bytes: int = codec.MAX_FRAME_BYTES,
+                 on_set: Callable[[str, Any], None] | None = None) -> None:
+        self.session_name = session
+        self.process = process
+        self.host = host
+        self.period = float(period)
+        self.observer = observer
+        self.outputs: dict[str, Var] = {}
+        for spec in outputs:
+            if spec.name in self.outputs:
+                raise VarError(f"{spec.name} is declared twice by {process}")
+            self.outputs[spec.name] = spec
+        self.inputs = tuple(inputs)
+        self.incarnation = time.time_ns()
+        self.max_frame_bytes = max_frame_bytes
+        self.queue_len = queue_len
+        self.meta_extra = dict(meta or {})
+        self.on_set = on_set
+        self.rx = RxStats()
+        self.tx_frames = 0
+
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._send_lock = threading.Lock()
+        self._table: dict[str, Sample] = {}
+        self._owner: dict[str, str] = {}  # remote variable -> owning process
+        self._seq: dict[str, int] = {name: 0 for name in self.outputs}
+        self._pending_state: dict[str, tuple] = {}
+        self._pending_stream: list[tuple] = []
+        self._pending_blob: dict[str, tuple] = {}
+        self._queues: dict[str, deque] = {}
+        self._peers: dict[str, Peer] = {}
+        self._frame_seq = 0
+        self._generation = 0  # bumped on every received change, for wait_change()
+        self._last_send = 0.0
+        self._flush_at: float | None = None
+        self._wake = threading.Event()
+        self._tasks: queue.Queue = queue.Queue()
+        self._closed = threading.Event()
+        self._zenoh_settings = dict(zenoh_settings or {})
+        self._log_times: dict[str, float] = {}
+        self.z: zenoh.Session | None = None
+        self._decl: list[Any] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def open(self) -> Bus:
+        self.z = zenoh.open(zenoh_config(self._zenoh_settings))
+        s, p = self.session_name, self.process
+        if not self.observer:
+            self._pub = self.z.declare_publisher(
+                keys.frame(s, p), priority=zenoh.Priority.DATA_HIGH,
+                congestion_control=zenoh.CongestionControl.DROP)
+            self._blob_pub = self.z.declare_publisher(
+                keys.blob(s, p), priority=zenoh.Priority.DATA_LOW,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._decl += [
+                self.z.declare_queryable(keys.meta(s, p), self._on_meta_query),
+                self.z.declare_queryable(keys.snapshot(s, p), self._on_snapshot_query),
+                self.z.declare_queryable(keys.setter(s, p), self._on_set_query),
+            ]
+        if self._wildcard():
+            self._decl += [self.z.declare_subscriber(f"dsim/{s}/frame/*", self._on_frame),
+                           self.z.declare_subscriber(f"dsim/{s}/blob/*", self._on_frame)]
+        threading.Thread(target=self._worker, name=f"dsim-discovery-{p}", daemon=True).start()
+        self._decl.append(self.z.liveliness().declare_subscriber(f"dsim/{s}/alive/**", self._on_alive, history=True))
+        if not self.observer:
+            threading.Thread(target=self._flusher, name=f"dsim-flush-{p}", daemon=True).start()
+            self._token = self.z.liveliness().declare_token(keys.alive(s, self.host, p))
+        return self
+
+    def close(self) -> None:
+        if self._closed.is_set():
+            return
+        try:
+            self.flush(force=True)
+        except Exception:  # noqa: BLE001 - closing must not fail on a last frame
+            pass
+        self._closed.set()
+        self._wake.set()
+        self._tasks.put(None)
+        if self.z is not None:
+            self.z.close()
+
+    def __enter__(self) -> Bus:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ writing
+    def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
+        """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
+        spec = self.outputs.get(name)
+        if spec is None:
+            raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
+                           + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
+        v = spec.validate(value)
+        t = time.time_ns() if t_ns is None else int(t_ns)
+        with self._lock:
+            seq = self._seq[name] = self._seq[name] + 1
+            self._table[name] = Sample(v, t, seq, self.incarnation)
+            entry = (name, seq, t, v)
+            if spec.kind == "state":
+                self._pending_state[name] = entry
+            elif spec.kind == "stream":
+                self._pending_stream.append(entry)
+            else:
+                self._pending_blob[name] = entry
+            self._changed.notify_all()
+        return seq
+
+    def end_step(self) -> None:
+        """Send what changed now if a sync period has passed since the last frame, else when it has."""
+        if not (self._pending_state or self._pending_stream or self._pending_blob):
+            return
+        now = time.monotonic()
+        if now - self._last_send >= self.period:
+            self._send(now)
+        elif self._flush_at is None:
+            self._flush_at = self._last_send + self.period
+            self._wake.set()
+
+    def flush(self, force: bool = False) -> None:
+        """An explicit flush: like end_step; with force, send now whatever the period."""
+        if force:
+            self._send(time.monotonic())
+        else:
+            self.end_step()
+
+    def _send(self, now: float) -> None:
+        with self._send_lock:
+            with self._lock:
+                state, stream, blobs = self._pending_state, self._pending_stream, self._pending_blob
+                if not (state or stream or blobs):
+                    return
+                self._pending_state, self._pending_stream, self._pending_blob = {}, [], {}
+                self._flush_at = None
+                self._last_send = now
+            t = time.time_ns()
+            if state or stream:
+                self._frame_seq += 1
+                entries = list(state.values()) + stream
+                self._pub.put(codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0, entries))
+                self.tx_frames += 1
+            if blobs:
+                self._frame_seq += 1
+                self._blob_pub.put(codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
+                                                      list(blobs.values())))
+
+    def _flusher(self) -> None:
+        while not self._closed.is_set():
+            self._wake.wait()
+            self._wake.clear()
+            due = self._flush_at
+            if due is None:
+                continue
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if self._flush_at is not None:
+                self._send(time.monotonic())
+
+    # ------------------------------------------------------------------ reading
+    def read(self, name: str) -> Sample | None:
+        """The latest value of a variable (None before the first one arrives). Never blocks."""
+        sample = self._table.get(name)
+        if sample is None and name not in self.outputs and not self._wants(name):
+            raise VarError(f"{name} is neither an output nor an input of {self.process}")
+        return sample
+
+    def value(self, name: str, default: Any = None) -> Any:
+        sample = self.read(name)
+        return default if sample is None else sample.value
+
+    def take(self, name: str) -> list[Sample]:
+        """Every sample of a stream input received since the last take, oldest first."""
+        if not self._wants(name):
+            raise VarError(f"{name} is not an input of {self.process}")
+        with self._lock:
+            q = self._queues.setdefault(name, deque(maxlen=self.queue_len))
+            out = list(q)
+            q.clear()
+        return out
+
+    def wait(self, name: str, newer_than: int | None = None, timeout: float | None = None) -> Sample | None:
+        """Block until `name` has a sample with seq > newer_than (default: newer than now); None on timeout."""
+        if name not in self.outputs and not self._wants(name):
+            raise VarError(f"{name} is neither an output nor an input of {self.process}")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._changed:
+            first = self._table.get(name)
+            if newer_than is None:
+                newer_than = first.seq if first is not None else 0
+            while True:
+                s = self._table.get(name)
+                if s is not None and (s.seq > newer_than or (first is not None and s.incarnation != first.incarnation)):
+                    return s
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0 or self._closed.is_set():
+                    return None
+                self._changed.wait(remaining)
+
+    def wait_change(self, timeout: float | None = None) -> bool:
+        """Block until a value arrives from another process; False on timeout."""
+        with self._changed:
+            start = self._generation
+            return self._changed.wait_for(lambda: self._generation != start or self._closed.is_set(), timeout)
+
+    def names(self) -> list[str]:
+        with self._lock:
+            return sorted(self._table)
+
+    def spec(self, name: str) -> Var | None:
+        if name in self.outputs:
+            return self.outputs[name]
+        owner = self._owner.get(name)
+        return self._peers[owner].specs.get(name) if owner else None
+
+    def peers(self) -> dict[str, Peer]:
+        with self._lock:
+            return dict(self._peers)
+
+    # ------------------------------------------------------------------ receiving
+    def _wildcard(self) -> bool:
+        return any(p in ("*", "**") for p in self.inputs)
+
+    def _wants(self, name: str) -> bool:
+        return any(p == name or fnmatch.fnmatchcase(name, p) for p in self.inputs)
+
+    def _reject(self, message: str) -> None:
+        self.rx.rejected += 1
+        self.rx.last_error = message
+        now = time.monotonic()
+        key = message[:40]
+        if now - self._log_times.get(key, 0.0) > 1.0:  # one line a second per kind of error
+            self._log_times[key] = now
+            log.error("%s: %s", self.process, message)
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        sender = keys.last(key)
+        if sender == self.process:
+            return
+        try:
+            frame = codec.decode_frame(sample.payload.to_bytes(), self.max_frame_bytes)
+            if frame.process != sender:
+                raise FrameError(f"frame names process {frame.process!r} but came on {key}")
+        except FrameError as exc:
+            self._reject(f"frame on {key} rejected: {exc}")
+            return
+        except Exception as exc:  # noqa: BLE001 - nothing a peer sends may kill this process
+            self._reject(f"frame on {key} rejected: {type(exc).__name__}: {exc}")
+            return
+        with self._lock:
+            peer = self._peers.get(sender)
+            if peer is None or peer.incarnation != frame.incarnation:
+                if peer is None:
+                    peer = self._peers[sender] = Peer(sender, incarnation=-1)
+                peer.pending.append(frame)
+                if len(peer.pending) % 200 == 1:  # ask again now and then if a fetch failed
+                    self._tasks.put(sender)
+                return
+            self._apply(peer, frame, live=True)
+
+    def _apply(self, peer: Peer, frame: codec.Frame, live: bool) -> None:
+        """Validate and store a frame's entries (caller holds the lock)."""
+        now = time.time_ns()
+        changed = False
+        for e in frame.entries:
+            spec = peer.specs.get(e.name)
+            if spec is None:
+                owner = self._owner.get(e.name)
+                rule = f"owned by {owner}" if owner and owner != peer.process else f"not declared by {peer.process}"
+                self._reject(f"{e.name} from {peer.process} refused: unknown variable ({rule})")
+                continue
+            try:
+                v = spec.validate(e.value)
+            except VarError as exc:
+                self._reject(f"{exc} (from {peer.process})")
+                continue
+            old = self._table.get(e.name)
+            if old is not None and old.incarnation == frame.incarnation:
+                if e.seq <= old.seq:
+                    continue
+                if live and spec.kind == "stream" and e.seq > old.seq + 1:
+                    self.rx.lost += e.seq - old.seq - 1
+            s = Sample(v, e.t_ns, e.seq, frame.incarnation)
+            self._table[e.name] = s
+            changed = True
+            if live and spec.kind == "stream" and self._wants(e.name):
+                q = self._queues.get(e.name)
+                if q is None:
+                    q = self._queues[e.name] = deque(maxlen=self.queue_len)
+                q.append(s)
+        if live:
+            self.rx.frames += 1
+            self.rx.latency(now - frame.t_ns)
+        if changed:
+            self._generation += 1
+            self._changed.notify_all()
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        process = keys.last(sample.key_expr)
+        if process == self.process:
+            return
+        host = str(sample.key_expr).split("/")[-2]
+        with self._lock:
+            peer = self._peers.setdefault(process, Peer(process))
+            peer.host = host
+            peer.alive = sample.kind == zenoh.SampleKind.PUT
+        if peer.alive:
+            self._tasks.put(process)
+
+    # ------------------------------------------------------------------ discovery (worker thread)
+    def _worker(self) -> None:
+        while True:
+            process = self._tasks.get()
+            if process is None or self._closed.is_set():
+                return
+            try:
+                self._discover(process)
+            except Exception as exc:  # noqa: BLE001 - discovery is retried on the next token or frame
+                self._reject(f"discovery of {process} failed: {type(exc).__name__}: {exc}")
+
+    def query(self, key: str, payload: Any = None, timeout: float = QUERY_TIMEOUT) -> list[tuple[bool, Any]]:
+        """(ok, decoded payload or error text) for each reply to a query."""
+        replies = []
+        kwargs = {"timeout": timeout}
+        if payload is not None:
+            kwargs["payload"] = codec.pack(payload)
+        for reply in self.z.get(key, **kwargs):
+            if reply.ok is not None:
+                try:
+                    replies.append((True, codec.unpack(reply.ok.payload.to_bytes())))
+                except FrameError as exc:
+                    replies.append((False, f"undecodable reply from {reply.ok.key_expr}: {exc}"))
+            else:
+                replies.append((False, reply.err.payload.to_string()))
+        return replies
+
+    def _discover(self, process: str) -> None:
+        replies = []
+        for ok, m in self.query(keys.meta(self.session_name, process)):
+            if ok and isinstance(m, dict):
+                replies.append(m)
+            else:
+                self._reject(f"meta of {process} unusable: {m!r:.200}")
+        if not replies:
+            return
+        meta = replies[0]
+        specs = {}
+        for d in meta.get("variables", []):
+            try:
+                spec = Var.from_dict(d)
+            except VarError as exc:
+                self._reject(f"{process}: {exc}")
+                continue
+            specs[spec.name] = spec
+        interested = self._wildcard() or any(self._wants(n) for n in specs)
+        with self._lock:
+            peer = self._peers.setdefault(process, Peer(process))
+            for name in list(specs):
+                owner = self._owner.get(name)
+                if name in self.outputs or (owner and owner != process and self._peers[owner].alive):
+                    self._reject(f"{name} declared by {process} refused: a second owner "
+                                 f"({self.process if name in self.outputs else owner} owns it)")
+                    del specs[name]
+            for name in specs:
+                self._owner[name] = process
+            peer.specs, peer.meta = specs, meta
+            peer.host = str(meta.get("host", peer.host))
+            peer.incarnation = int(meta.get("incarnation", -1))
+            subscribe = interested and not peer.subscribed and not self._wildcard()
+            peer.subscribed = peer.subscribed or interested
+        if subscribe:
+            s = self.session_name
+            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._on_frame),
+                           self.z.declare_subscriber(keys.blob(s, process), self._on_frame)]
+        if interested:
+            for ok, raw in self.query(keys.snapshot(self.session_name, process)):
+                if ok and isinstance(raw, bytes):
+                    try:
+                        frame = codec.decode_frame(raw, self.max_frame_bytes)
+                    except FrameError as exc:
+                        self._reject(f"snapshot of {process} rejected: {exc}")
+                        continue
+                    with self._lock:
+                        if frame.incarnation == peer.incarnation:
+                            self._apply(peer, frame, live=False)
+        with self._lock:
+            held, peer.pending = list(peer.pending), deque(maxlen=PENDING_FRAMES)
+            for frame in held:
+                if frame.incarnation == peer.incarnation:
+                    self._apply(peer, frame, live=True)
+                else:
+                    peer.pending.append(frame)
+
+    # ------------------------------------------------------------------ queryables (zenoh threads: quick work only)
+    def describe(self) -> dict[str, Any]:
+        return {"process": self.process, "host": self.host, "pid": os.getpid(), "incarnation": self.incarnation,
+                "period": self.period, "inputs": list(self.inputs),
+                "variables": [v.to_dict() for v in self.outputs.values()], **self.meta_extra}
+
+    def _on_meta_query(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, codec.pack(self.describe()))
+
+    def snapshot_frame(self) -> bytes:
+        with self._lock:
+            entries = [(n, s.seq, s.t_ns, s.value) for n, s in self._table.items() if n in self.outputs]
+        return codec.encode_frame(self.process, self.incarnation, self._frame_seq, time.time_ns(), FULL, entries)
+
+    def _on_snapshot_query(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, codec.pack(self.snapshot_frame()))
+
+    def _on_set_query(self, query: zenoh.Query) -> None:
+        try:
+            request = codec.unpack(query.payload.to_bytes() if query.payload is not None else b"")
+            if not isinstance(request, dict) or set(request) != {"var", "value"}:
+                raise VarError("a set request is a map {var, value}")
+            name, value = request["var"], request["value"]
+            spec = self.outputs.get(name)
+            if spec is None:
+                raise VarError(f"{name} is not a variable of {self.process}")
+            if not spec.settable:
+                raise VarError(f"{name} is not settable")
+            if isinstance(value, list):
+                value = np.asarray(value)
+            seq = self.write(name, value)
+            self.flush()
+            if self.on_set is not None:
+                self.on_set(name, self._table[name].value)
+            query.reply(query.key_expr, codec.pack({"ok": True, "var": name, "seq": seq,
+                                                    "value": self._table[name].value}))
+        except (VarError, FrameError) as exc:
+            query.reply_err(str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bad request must not kill the owner
+            query.reply_err(f"set refused: {type(exc).__name__}: {exc}")

@@ -1,0 +1,115 @@
+"""The wire format: msgpack frames with numpy arrays as ext type 1 (README, "Wire format")."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+VERSION = 1
+ARRAY_EXT = 1
+FULL = 1  # frame flag: a snapshot holding every variable, not just the changed ones
+MAX_FRAME_BYTES = 64 * 1024 * 1024
+_DTYPES = {np.dtype(d).str: np.dtype(d) for d in ("<f8", "<i8", "|b1")}
+
+
+class FrameError(ValueError):
+    """A frame could not be decoded; the message says what was wrong with it."""
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    name: str
+    seq: int
+    t_ns: int
+    value: Any
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    process: str
+    incarnation: int
+    frame_seq: int
+    t_ns: int
+    flags: int
+    entries: list[Entry]
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        arr = obj if obj.dtype.str in _DTYPES else np.asarray(obj, dtype=_wire_dtype(obj))
+        return msgpack.ExtType(ARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()]))
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def _wire_dtype(arr: np.ndarray) -> str:
+    kind = arr.dtype.kind
+    if kind == "b":
+        return "|b1"
+    if kind in "iu":
+        return "<i8"
+    if kind == "f":
+        return "<f8"
+    raise TypeError(f"cannot encode an array of dtype {arr.dtype}")
+
+
+def _ext_hook(code: int, data: bytes) -> Any:
+    if code != ARRAY_EXT:
+        raise FrameError(f"unknown msgpack ext type {code}")
+    try:
+        dtype, shape, raw = msgpack.unpackb(data)
+        dt = _DTYPES[dtype]
+        shape = tuple(int(n) for n in shape)
+        arr = np.frombuffer(raw, dtype=dt).reshape(shape)
+    except FrameError:
+        raise
+    except Exception as exc:
+        raise FrameError(f"malformed array ({type(exc).__name__}: {exc})") from None
+    return arr
+
+
+def pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, default=_default, use_bin_type=True)
+
+
+def unpack(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Any:
+    if len(data) > max_bytes:
+        raise FrameError(f"payload of {len(data)} bytes is over the {max_bytes}-byte limit")
+    try:
+        return msgpack.unpackb(data, ext_hook=_ext_hook, raw=False, strict_map_key=True)
+    except FrameError:
+        raise
+    except Exception as exc:
+        raise FrameError(f"not valid msgpack ({type(exc).__name__}: {exc})") from None
+
+
+def encode_frame(process: str, incarnation: int, frame_seq: int, t_ns: int, flags: int,
+                 entries: list[tuple[str, int, int, Any]]) -> bytes:
+    """entries: (name, seq, t_ns, value) in write order."""
+    return pack([VERSION, process, incarnation, frame_seq, t_ns, flags, entries])
+
+
+def decode_frame(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
+    """Decode and check the structure of a frame; values are checked later against their specs."""
+    obj = unpack(data, max_bytes)
+    if not isinstance(obj, list) or len(obj) != 7:
+        raise FrameError(f"a frame is a 7-element array, got {type(obj).__name__}"
+                         + (f" of {len(obj)}" if isinstance(obj, list) else ""))
+    version, process, incarnation, frame_seq, t_ns, flags, raw_entries = obj
+    if version != VERSION:
+        raise FrameError(f"frame version {version!r} is not {VERSION}")
+    for label, v in (("incarnation", incarnation), ("frame_seq", frame_seq), ("t_ns", t_ns), ("flags", flags)):
+        if type(v) is not int:
+            raise FrameError(f"frame field {label} must be an integer, got {type(v).__name__}")
+    if type(process) is not str or type(raw_entries) is not list:
+        raise FrameError("frame process must be a string and entries an array")
+    entries = []
+    for e in raw_entries:
+        if type(e) is not list or len(e) != 4 or type(e[0]) is not str or type(e[1]) is not int or type(e[2]) is not int:
+            raise FrameError(f"malformed entry {str(e)[:60]!r}: expected [name, seq, t_ns, value]")
+        entries.append(Entry(e[0], e[1], e[2], e[3]))
+    return Frame(process, incarnation, frame_seq, t_ns, flags, entries)

@@ -1,0 +1,75 @@
+"""A drift-free rate loop: ticks on an absolute grid t0 + k*period, sleep plus an optional final spin."""
+
+from __future__ import annotations
+
+import ctypes
+import sys
+import time
+
+import numpy as np
+
+
+def lower_timer_slack(ns: int = 1) -> bool:
+    """Ask Linux for a 1 ns timer slack (default 50 us) so that sleeps end closer to their deadline."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
+
+
+class RateLoop:
+    """`wait()` returns at the next tick; late ticks count as overruns and missed ticks are skipped."""
+
+    def __init__(self, rate_hz: float, spin_s: float = 0.0, window: int = 4096) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate must be > 0 Hz, got {rate_hz!r}")
+        self.period = 1.0 / rate_hz
+        self.spin_s = float(spin_s)
+        self.t0 = time.perf_counter()
+        self.k = 0
+        self.ticks = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.lateness = np.zeros(window)  # seconds past each deadline, ring buffer
+        self.tick_times = np.zeros(window)
+
+    def wait(self) -> float:
+        """Sleep to the next deadline; returns the deadline (perf_counter seconds)."""
+        self.k += 1
+        deadline = self.t0 + self.k * self.period
+        now = time.perf_counter()
+        if now > deadline + self.period:  # a whole period late: skip the missed ticks, stay on the grid
+            missed = int((now - deadline) / self.period)
+            self.k += missed
+            self.skipped += missed
+            self.overruns += 1
+            deadline = self.t0 + self.k * self.period
+        remaining = deadline - now
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
+        if self.spin_s:
+            while time.perf_counter() < deadline:
+                pass
+        woke = time.perf_counter()
+        i = self.ticks % len(self.lateness)
+        self.lateness[i] = max(0.0, woke - deadline)
+        self.tick_times[i] = woke
+        self.ticks += 1
+        return deadline
+
+    def step_done(self) -> None:
+        """Call at the end of a step: a step that ran past the next deadline is an overrun."""
+        if time.perf_counter() > self.t0 + (self.k + 1) * self.period:
+            self.overruns += 1
+
+    def stats(self) -> dict[str, float]:
+        n = min(self.ticks, len(self.lateness))
+        if n < 2:
+            return {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
+        times = self.tick_times[:n]
+        span = times.max() - times.min()
+        p50, p99 = np.percentile(self.lateness[:n], [50, 99]) * 1e6
+        return {"rate_hz": (n - 1) / span if span > 0 else 0.0, "late_p50_us": float(p50), "late_p99_us": float(p99)}

@@ -1,0 +1,177 @@
+"""The process runtime: a Process base class, its rate loop, health, and clean shutdown."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+import traceback
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .bus import Bus, Sample
+from .rate import RateLoop, lower_timer_slack
+from .spec import Var
+
+log = logging.getLogger("dsim.runtime")
+HEALTH_PERIOD = 0.5
+
+
+def health_var(process: str) -> Var:
+    return Var(f"{process}.health", "str", description="JSON: achieved rate, overruns, step time, rx, last error")
+
+
+class Process:
+    """A dsim process: declare `rate`, `outputs`, `inputs`, `params`, `drivers`; override setup/step/teardown.
+
+    With a rate, `step()` runs on a drift-free grid. With `rate = None`, `step()` runs whenever a value
+    arrives from another process (event-driven); override `run()` for a procedural flow that uses
+    `wait()` and checks `self.running`.
+    """
+
+    rate: ClassVar[float | None] = None
+    outputs: ClassVar[tuple[Var, ...]] = ()
+    inputs: ClassVar[tuple[str, ...]] = ()
+    params: ClassVar[dict[str, Any]] = {}
+    drivers: ClassVar[tuple[str, ...]] = ("sim",)
+
+    def __init__(self, name: str, bus: Bus, *, params: dict[str, Any] | None = None, driver: str = "sim",
+                 rate: float | None = None, spin_us: float = 0.0) -> None:
+        self.name = name
+        self.bus = bus
+        self.p = {**self.params, **(params or {})}
+        self.driver = driver
+        self.rate_hz = rate if rate is not None else self.rate
+        self.spin_s = spin_us * 1e-6
+        self.loop: RateLoop | None = None
+        self.state = "starting"
+        self.last_error = ""
+        self._stop = threading.Event()
+        self._step_s = np.zeros(4096)
+        self._steps = 0
+
+    # --- declared interface
+    @classmethod
+    def variables(cls, name: str, params: dict[str, Any]) -> list[Var]:
+        """Every variable this process owns, its health included."""
+        return [*cls.outputs, health_var(name)]
+
+    @classmethod
+    def check_params(cls, params: dict[str, Any]) -> None:
+        """Raise ValueError naming a bad parameter; called when hosts.yaml is loaded."""
+
+    # --- the parts a process overrides
+    def setup(self) -> None: ...
+
+    def step(self) -> None: ...
+
+    def teardown(self) -> None: ...
+
+    def run(self) -> None:
+        if self.rate_hz:
+            self.loop = RateLoop(self.rate_hz, self.spin_s)
+            while self.running:
+                self.loop.wait()
+                self._timed_step()
+                self.loop.step_done()
+        else:
+            while self.running:
+                if self.bus.wait_change(timeout=0.1):
+                    self._timed_step()
+
+    # --- helpers for subclasses
+    @property
+    def running(self) -> bool:
+        return not self._stop.is_set()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
+        return self.bus.write(name, value, t_ns)
+
+    def read(self, name: str) -> Sample | None:
+        return self.bus.read(name)
+
+    def value(self, name: str, default: Any = None) -> Any:
+        return self.bus.value(name, default)
+
+    def take(self, name: str) -> list[Sample]:
+        return self.bus.take(name)
+
+    def wait(self, name: str, newer_than: int | None = None, timeout: float | None = None) -> Sample | None:
+        return self.bus.wait(name, newer_than, timeout)
+
+    def sleep(self, seconds: float) -> bool:
+        """Sleep unless asked to stop; False when stopping."""
+        return not self._stop.wait(seconds)
+
+    # --- machinery
+    def _timed_step(self) -> None:
+        t = time.perf_counter()
+        self.step()
+        self.bus.end_step()
+        self._step_s[self._steps % len(self._step_s)] = time.perf_counter() - t
+        self._steps += 1
+
+    def health(self, cpu_pct: float) -> dict[str, Any]:
+        n = min(self._steps, len(self._step_s))
+        p50, p99 = (np.percentile(self._step_s[:n], [50, 99]) * 1e6) if n else (0.0, 0.0)
+        loop = self.loop.stats() if self.loop else {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
+        lat50, lat99 = self.bus.rx.latency_us()
+        rx = self.bus.rx
+        return {
+            "state": self.state, "target_hz": self.rate_hz or 0.0, **loop,
+            "overruns": self.loop.overruns if self.loop else 0, "skipped": self.loop.skipped if self.loop else 0,
+            "steps": self._steps, "step_p50_us": float(p50), "step_p99_us": float(p99), "cpu_pct": cpu_pct,
+            "tx_frames": self.bus.tx_frames, "rx_frames": rx.frames, "rx_rejected": rx.rejected, "rx_lost": rx.lost,
+            "rx_latency_p50_us": lat50, "rx_latency_p99_us": lat99,
+            "last_error": self.last_error or rx.last_error,
+        }
+
+    def _health_loop(self) -> None:
+        name = f"{self.name}.health"
+        wall, cpu = time.perf_counter(), time.process_time()
+        while not self._stop.wait(HEALTH_PERIOD):
+            w, c = time.perf_counter(), time.process_time()
+            pct = 100.0 * (c - cpu) / (w - wall) if w > wall else 0.0
+            wall, cpu = w, c
+            h = self.health(round(pct, 2))
+            self.bus.write(name, json.dumps(_finite(h)))
+            self.bus.end_step()
+
+    def serve(self) -> int:
+        """Run the whole life of the process; returns the exit code."""
+        lower_timer_slack()
+        sys.setswitchinterval(0.001)  # a receiving zenoh thread waits at most ~1 ms for the GIL
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self._stop.set())
+        self.bus.open()
+        code = 0
+        try:
+            self.setup()
+            self.state = "running"
+            threading.Thread(target=self._health_loop, name=f"dsim-health-{self.name}", daemon=True).start()
+            self.run()
+        except Exception as exc:  # noqa: BLE001 - report, then exit non-zero so the launcher restarts us
+            self.state = "fault"
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            log.error("%s crashed:\n%s", self.name, traceback.format_exc())
+            code = 1
+        finally:
+            self._stop.set()
+            try:
+                self.teardown()
+            except Exception:  # noqa: BLE001
+                log.error("%s teardown failed:\n%s", self.name, traceback.format_exc())
+                code = code or 1
+            self.bus.close()
+        return code
+
+
+def _finite(h: dict[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in h.items()}

@@ -1,0 +1,180 @@
+"""Variable specs and the validation every write and every received value goes through."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+DTYPES = ("float64", "int64", "bool", "str", "bytes")
+KINDS = ("state", "stream", "blob")
+_NUMPY = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype("bool")}
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+class VarError(ValueError):
+    """A value or a variable was refused; the message names the variable, the value and the rule."""
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    text = repr(value.tolist()) if isinstance(value, np.ndarray) else repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+@dataclass(frozen=True)
+class Var:
+    """The spec of one variable: `<owner>.<name>`, dtype, shape, unit, kind and rules."""
+
+    name: str
+    dtype: str = "float64"
+    shape: tuple[int, ...] = ()
+    unit: str = ""
+    kind: str = "state"
+    limits: tuple[float, float] | None = None
+    settable: bool = False
+    description: str = ""
+    nonfinite: bool = False  # allow NaN/inf (float64 only)
+    numpy_dtype: np.dtype | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        problems = []
+        parts = self.name.split(".")
+        if len(parts) < 2 or not all(p and p.replace("_", "a").isalnum() for p in parts):
+            problems.append("the name must be <owner>.<name> with letters, digits and _")
+        if self.dtype not in DTYPES:
+            problems.append(f"dtype {self.dtype!r} is not one of {', '.join(DTYPES)}")
+        if self.kind not in KINDS:
+            problems.append(f"kind {self.kind!r} is not one of {', '.join(KINDS)}")
+        shape = tuple(self.shape)
+        if not all(isinstance(n, int) and n > 0 for n in shape):
+            problems.append(f"shape {self.shape!r} must be a tuple of positive ints")
+        if shape and self.dtype in ("str", "bytes"):
+            problems.append(f"{self.dtype} variables are scalars (shape ())")
+        if self.limits is not None:
+            if self.dtype not in ("float64", "int64") or len(self.limits) != 2 or not self.limits[0] <= self.limits[1]:
+                problems.append(f"limits {self.limits!r} must be (low, high) with low <= high on a numeric dtype")
+        if self.nonfinite and self.dtype != "float64":
+            problems.append("nonfinite applies to float64 only")
+        if problems:
+            raise VarError(f"variable {self.name!r}: " + "; ".join(problems))
+        object.__setattr__(self, "shape", shape)
+        object.__setattr__(self, "numpy_dtype", _NUMPY.get(self.dtype))
+        if self.limits is not None:
+            object.__setattr__(self, "limits", (float(self.limits[0]), float(self.limits[1])))
+
+    @property
+    def owner_prefix(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "dtype": self.dtype, "shape": list(self.shape), "unit": self.unit,
+            "kind": self.kind, "limits": list(self.limits) if self.limits else None,
+            "settable": self.settable, "description": self.description, "nonfinite": self.nonfinite,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Var:
+        try:
+            return cls(
+                name=str(d["name"]), dtype=str(d["dtype"]), shape=tuple(int(n) for n in d["shape"]),
+                unit=str(d.get("unit", "")), kind=str(d.get("kind", "state")),
+                limits=tuple(d["limits"]) if d.get("limits") else None, settable=bool(d.get("settable", False)),
+                description=str(d.get("description", "")), nonfinite=bool(d.get("nonfinite", False)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise VarError(f"malformed variable spec {_show(d)}: {exc}") from None
+
+    def zero(self) -> Any:
+        """A valid default value (used by tools, never written implicitly)."""
+        if self.shape:
+            return np.zeros(self.shape, self.numpy_dtype)
+        return {"float64": 0.0, "int64": 0, "bool": False, "str": "", "bytes": b""}[self.dtype]
+
+    def validate(self, value: Any) -> Any:
+        """Return the value in canonical form (python scalar or read-only array) or raise VarError."""
+        if self.shape:
+            return self._validate_array(value)
+        return self._validate_scalar(value)
+
+    # --- scalars: fast paths for the common python types
+    def _validate_scalar(self, value: Any) -> Any:
+        t = type(value)
+        dt = self.dtype
+        if dt == "float64":
+            if t is float or t is int or t is np.float64 or (isinstance(value, (np.floating, np.integer))):
+                v = float(value)
+            else:
+                raise self._error(value, "dtype float64 expects a real number")
+            if not self.nonfinite and not math.isfinite(v):
+                raise self._error(value, "must be finite")
+            self._check_limits(v, value)
+            return v
+        if dt == "int64":
+            if t is int or isinstance(value, np.integer):
+                v = int(value)
+            else:
+                raise self._error(value, "dtype int64 expects an integer")
+            if not _INT64[0] <= v <= _INT64[1]:
+                raise self._error(value, "out of the int64 range")
+            self._check_limits(v, value)
+            return v
+        if dt == "bool":
+            if t is bool or t is np.bool_:
+                return bool(value)
+            raise self._error(value, "dtype bool expects true or false")
+        if dt == "str":
+            if t is str:
+                return value
+            raise self._error(value, "dtype str expects a string")
+        if t is bytes or t is bytearray or t is memoryview:
+            return bytes(value)
+        raise self._error(value, "dtype bytes expects bytes")
+
+    def _validate_array(self, value: Any) -> np.ndarray:
+        if isinstance(value, np.ndarray):
+            arr = value
+        elif isinstance(value, (list, tuple)):
+            try:
+                arr = np.asarray(value)
+            except ValueError:
+                raise self._error(value, f"shape {self.shape} expects a regular array") from None
+        else:
+            raise self._error(value, f"shape {self.shape} expects an array")
+        if arr.shape != self.shape:
+            raise self._error(value, f"shape {arr.shape} is not the declared {self.shape}")
+        k = arr.dtype.kind
+        if self.dtype == "float64":
+            if k not in "fiu":
+                raise self._error(value, "dtype float64 expects real numbers")
+            arr = np.array(arr, dtype=np.float64)
+            if not self.nonfinite and not np.isfinite(arr).all():
+                raise self._error(value, "must be finite")
+        elif self.dtype == "int64":
+            if k not in "iu":
+                raise self._error(value, "dtype int64 expects integers")
+            arr = np.array(arr, dtype=np.int64)
+        else:
+            if k != "b":
+                raise self._error(value, "dtype bool expects true or false")
+            arr = np.array(arr, dtype=bool)
+        if self.limits is not None and arr.size:
+            lo, hi = self.limits
+            if arr.min() < lo or arr.max() > hi:
+                raise self._error(value, f"outside the limits [{lo:g}, {hi:g}]")
+        arr.flags.writeable = False
+        return arr
+
+    def _check_limits(self, v: float, raw: Any) -> None:
+        if self.limits is not None and not self.limits[0] <= v <= self.limits[1]:
+            raise self._error(raw, f"outside the limits [{self.limits[0]:g}, {self.limits[1]:g}]")
+
+    def _error(self, value: Any, rule: str) -> VarError:
+        return VarError(f"{self.name} = {_show(value)} refused: {rule}")
+
+
+def to_plain(value: Any) -> Any:
+    """Canonical value -> JSON-friendly python (lists for arrays, base64-free text for bytes is the caller's job)."""
+    return value.tolist() if isinstance(value, np.ndarray) else value
