@@ -17,7 +17,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
 import zenoh
@@ -29,11 +29,11 @@ from .spec import Var, VarError
 log = logging.getLogger("dsim.bus")
 
 QUERY_TIMEOUT = 2.0
-PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
+PENDING_FRAMES = 2000
+BURST = 2.0  # frames the sync engine may send back to back before the 1-per-period limit applies  # frames held per peer while its spec is being fetched
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
+class Sample(NamedTuple):
     """A value in the local table with its write time (ns since the epoch) and sequence number."""
 
     value: Any
@@ -137,14 +137,16 @@ class Bus:
         self._queues: dict[str, deque] = {}
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
+        self._waiting = 0  # threads blocked in wait(): writes notify only when someone listens
         self._generation = 0  # bumped on every received change, for wait_change()
-        self._last_send = 0.0
+        self._budget, self._budget_t = BURST, 0.0  # token bucket of the sync rate limit
         self._flush_at: float | None = None
         self._wake = threading.Event()
         self._tasks: queue.Queue = queue.Queue()
         self._closed = threading.Event()
         self._zenoh_settings = dict(zenoh_settings or {})
         self._log_times: dict[str, float] = {}
+        self._want_cache: dict[str, bool] = {}
         self.z: zenoh.Session | None = None
         self._decl: list[Any] = []
 
@@ -196,35 +198,51 @@ class Bus:
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
         """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
-        spec = self.outputs.get(name)
-        if spec is None:
-            raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
-                           + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
-        v = spec.validate(value)
+        return self.write_many({name: value}, t_ns)[0]
+
+    def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
+        """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
+        checked = []
+        for name, value in values.items():
+            spec = self.outputs.get(name)
+            if spec is None:
+                raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
+                               + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
+            v = spec.validate(value)
+            checked.append((name, spec.kind, v, codec.wire(v) if spec.shape else v))
         t = time.time_ns() if t_ns is None else int(t_ns)
+        seqs = []
         with self._lock:
-            seq = self._seq[name] = self._seq[name] + 1
-            self._table[name] = Sample(v, t, seq, self.incarnation)
-            entry = (name, seq, t, v)
-            if spec.kind == "state":
-                self._pending_state[name] = entry
-            elif spec.kind == "stream":
-                self._pending_stream.append(entry)
-            else:
-                self._pending_blob[name] = entry
-            self._changed.notify_all()
-        return seq
+            for name, kind, v, wired in checked:
+                seq = self._seq[name] + 1
+                self._seq[name] = seq
+                seqs.append(seq)
+                self._table[name] = Sample(v, t, seq, self.incarnation)
+                if kind == "state":
+                    self._pending_state[name] = (name, seq, t, wired)
+                elif kind == "stream":
+                    self._pending_stream.append((name, seq, t, wired))
+                else:
+                    self._pending_blob[name] = (name, seq, t, wired)
+            if self._waiting:
+                self._changed.notify_all()
+        return seqs
 
     def end_step(self) -> None:
-        """Send what changed now if a sync period has passed since the last frame, else when it has."""
+        """Send what changed: now if the rate budget allows, else from the flusher when it does."""
         if not (self._pending_state or self._pending_stream or self._pending_blob):
             return
         now = time.monotonic()
-        if now - self._last_send >= self.period:
+        if self._tokens(now) >= 1.0:
             self._send(now)
         elif self._flush_at is None:
-            self._flush_at = self._last_send + self.period
+            self._flush_at = now + (1.0 - self._tokens(now)) * self.period
             self._wake.set()
+
+    def _tokens(self, now: float) -> float:
+        """A token bucket: one frame per period on average, bursts of BURST, so that a writer ticking at
+        exactly the sync rate is never deferred by its own jitter."""
+        return min(BURST, self._budget + (now - self._budget_t) / self.period)
 
     def flush(self, force: bool = False) -> None:
         """An explicit flush: like end_step; with force, send now whatever the period."""
@@ -241,7 +259,8 @@ class Bus:
                     return
                 self._pending_state, self._pending_stream, self._pending_blob = {}, [], {}
                 self._flush_at = None
-                self._last_send = now
+                self._budget = self._tokens(now) - 1.0
+                self._budget_t = now
             t = time.time_ns()
             if state or stream:
                 self._frame_seq += 1
@@ -304,7 +323,11 @@ class Bus:
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0 or self._closed.is_set():
                     return None
-                self._changed.wait(remaining)
+                self._waiting += 1
+                try:
+                    self._changed.wait(remaining)
+                finally:
+                    self._waiting -= 1
 
     def wait_change(self, timeout: float | None = None) -> bool:
         """Block until a value arrives from another process; False on timeout."""
@@ -331,7 +354,10 @@ class Bus:
         return any(p in ("*", "**") for p in self.inputs)
 
     def _wants(self, name: str) -> bool:
-        return any(p == name or fnmatch.fnmatchcase(name, p) for p in self.inputs)
+        wanted = self._want_cache.get(name)
+        if wanted is None:
+            wanted = self._want_cache[name] = any(p == name or fnmatch.fnmatchcase(name, p) for p in self.inputs)
+        return wanted
 
     def _reject(self, message: str) -> None:
         self.rx.rejected += 1
@@ -372,31 +398,33 @@ class Bus:
         """Validate and store a frame's entries (caller holds the lock)."""
         now = time.time_ns()
         changed = False
-        for e in frame.entries:
-            spec = peer.specs.get(e.name)
+        for name, seq, t_ns, value in frame.entries:
+            spec = peer.specs.get(name)
             if spec is None:
-                owner = self._owner.get(e.name)
+                owner = self._owner.get(name)
                 rule = f"owned by {owner}" if owner and owner != peer.process else f"not declared by {peer.process}"
-                self._reject(f"{e.name} from {peer.process} refused: unknown variable ({rule})")
+                self._reject(f"{name} from {peer.process} refused: unknown variable ({rule})")
                 continue
             try:
-                v = spec.validate(e.value)
+                v = spec.validate(value)
             except VarError as exc:
                 self._reject(f"{exc} (from {peer.process})")
                 continue
-            old = self._table.get(e.name)
+            old = self._table.get(name)
+            if not live and spec.kind == "stream" and old is not None and old.incarnation == frame.incarnation:
+                continue  # live samples of this stream already flow; a snapshot would only open a gap
             if old is not None and old.incarnation == frame.incarnation:
-                if e.seq <= old.seq:
+                if seq <= old.seq:
                     continue
-                if live and spec.kind == "stream" and e.seq > old.seq + 1:
-                    self.rx.lost += e.seq - old.seq - 1
-            s = Sample(v, e.t_ns, e.seq, frame.incarnation)
-            self._table[e.name] = s
+                if live and spec.kind == "stream" and seq > old.seq + 1:
+                    self.rx.lost += seq - old.seq - 1
+            s = Sample(v, t_ns, seq, frame.incarnation)
+            self._table[name] = s
             changed = True
-            if live and spec.kind == "stream" and self._wants(e.name):
-                q = self._queues.get(e.name)
+            if live and spec.kind == "stream" and self._wants(name):
+                q = self._queues.get(name)
                 if q is None:
-                    q = self._queues[e.name] = deque(maxlen=self.queue_len)
+                    q = self._queues[name] = deque(maxlen=self.queue_len)
                 q.append(s)
         if live:
             self.rx.frames += 1
@@ -431,7 +459,8 @@ class Bus:
     def query(self, key: str, payload: Any = None, timeout: float = QUERY_TIMEOUT) -> list[tuple[bool, Any]]:
         """(ok, decoded payload or error text) for each reply to a query."""
         replies = []
-        kwargs = {"timeout": timeout}
+        kwargs = {"timeout": timeout, "target": zenoh.QueryTarget.ALL,
+                  "consolidation": zenoh.ConsolidationMode.NONE}
         if payload is not None:
             kwargs["payload"] = codec.pack(payload)
         for reply in self.z.get(key, **kwargs):
@@ -508,7 +537,7 @@ class Bus:
                 "variables": [v.to_dict() for v in self.outputs.values()], **self.meta_extra}
 
     def _on_meta_query(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, codec.pack(self.describe()))
+        query.reply(keys.meta(self.session_name, self.process), codec.pack(self.describe()))
 
     def snapshot_frame(self) -> bytes:
         with self._lock:
@@ -516,7 +545,7 @@ class Bus:
         return codec.encode_frame(self.process, self.incarnation, self._frame_seq, time.time_ns(), FULL, entries)
 
     def _on_snapshot_query(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, codec.pack(self.snapshot_frame()))
+        query.reply(keys.snapshot(self.session_name, self.process), codec.pack(self.snapshot_frame()))
 
     def _on_set_query(self, query: zenoh.Query) -> None:
         try:
@@ -535,7 +564,7 @@ class Bus:
             self.flush()
             if self.on_set is not None:
                 self.on_set(name, self._table[name].value)
-            query.reply(query.key_expr, codec.pack({"ok": True, "var": name, "seq": seq,
+            query.reply(keys.setter(self.session_name, self.process), codec.pack({"ok": True, "var": name, "seq": seq,
                                                     "value": self._table[name].value}))
         except (VarError, FrameError) as exc:
             query.reply_err(str(exc))

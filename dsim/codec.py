@@ -20,27 +20,25 @@ class FrameError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class Entry:
-    name: str
-    seq: int
-    t_ns: int
-    value: Any
-
-
-@dataclass(frozen=True, slots=True)
 class Frame:
     process: str
     incarnation: int
     frame_seq: int
     t_ns: int
     flags: int
-    entries: list[Entry]
+    entries: list[tuple[str, int, int, Any]]  # (name, seq, t_ns, value)
+
+
+def wire(arr: np.ndarray) -> msgpack.ExtType:
+    """An array as ext type 1: msgpack [dtype str, shape, raw little-endian bytes]."""
+    if arr.dtype.str not in _DTYPES:
+        arr = np.asarray(arr, dtype=_wire_dtype(arr))
+    return msgpack.ExtType(ARRAY_EXT, msgpack.packb((arr.dtype.str, arr.shape, arr.tobytes())))
 
 
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        arr = obj if obj.dtype.str in _DTYPES else np.asarray(obj, dtype=_wire_dtype(obj))
-        return msgpack.ExtType(ARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()]))
+        return wire(obj)
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -107,9 +105,7 @@ def decode_frame(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
             raise FrameError(f"frame field {label} must be an integer, got {type(v).__name__}")
     if type(process) is not str or type(raw_entries) is not list:
         raise FrameError("frame process must be a string and entries an array")
-    entries = []
     for e in raw_entries:
         if type(e) is not list or len(e) != 4 or type(e[0]) is not str or type(e[1]) is not int or type(e[2]) is not int:
             raise FrameError(f"malformed entry {str(e)[:60]!r}: expected [name, seq, t_ns, value]")
-        entries.append(Entry(e[0], e[1], e[2], e[3]))
-    return Frame(process, incarnation, frame_seq, t_ns, flags, entries)
+    return Frame(process, incarnation, frame_seq, t_ns, flags, raw_entries)

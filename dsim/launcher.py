@@ -1,0 +1,145 @@
+"""`dsim up`: the host's router plus one OS process per process of the host, with restarts and log prefixes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import IO
+
+import zenoh
+
+from .bus import zenoh_config
+from .config import Config, Host, ProcessConf
+
+STOP_GRACE_S = 5.0
+
+
+@dataclass
+class Child:
+    conf: ProcessConf
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    done: bool = False
+    pumps: list[threading.Thread] = field(default_factory=list)
+
+
+class Launcher:
+    """Starts every process of one host and keeps them running by their restart policy."""
+
+    def __init__(self, cfg: Config, host: Host, out: IO[str] = sys.stdout, echo: bool = True) -> None:
+        self.cfg = cfg
+        self.host = host
+        self.out = out
+        self.echo = echo
+        self.children = {name: Child(conf) for name, conf in host.processes.items()}
+        self.width = max([len(n) for n in self.children] + [6])
+        self._stop = threading.Event()
+        self._print_lock = threading.Lock()
+        self.router: zenoh.Session | None = None
+
+    def say(self, who: str, line: str) -> None:
+        with self._print_lock:
+            self.out.write(f"[{who:<{self.width}}] {line}\n")
+            self.out.flush()
+
+    def _pump(self, name: str, stream: IO[bytes]) -> None:
+        for raw in iter(stream.readline, b""):
+            if self.echo:
+                self.say(name, raw.decode(errors="replace").rstrip("\n"))
+        stream.close()
+
+    def _start(self, child: Child) -> None:
+        conf = child.conf
+        cmd = [sys.executable, "-u", "-m", "dsim.run", str(self.cfg.path), conf.name]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        child.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                       start_new_session=True)
+        t = threading.Thread(target=self._pump, args=(conf.name, child.popen.stdout), daemon=True)
+        t.start()
+        child.pumps = [t]
+        self.say("dsim", f"started {conf.name} (pid {child.popen.pid}, {conf.module}, driver {conf.driver})")
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> int:
+        """Run until Ctrl-C, SIGTERM, the job process ending, or every process having given up."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: self._stop.set())
+        self.router = zenoh.open(zenoh_config(self.cfg.router_settings(self.host)))
+        self.say("dsim", f"session {self.cfg.session}, host {self.host.name}, router {self.host.router}, "
+                         f"{len(self.children)} processes")
+        for child in self.children.values():
+            self._start(child)
+        code = 0
+        try:
+            code = self._supervise()
+        finally:
+            self._shutdown()
+            self.router.close()
+        return code
+
+    def _supervise(self) -> int:
+        while not self._stop.wait(0.05):
+            now = time.monotonic()
+            for child in self.children.values():
+                if child.done:
+                    continue
+                if child.popen is None:
+                    if now >= child.next_start:
+                        self._start(child)
+                    continue
+                rc = child.popen.poll()
+                if rc is None:
+                    continue
+                for t in child.pumps:
+                    t.join(timeout=1.0)
+                name = child.conf.name
+                if child.conf.job and rc == 0:
+                    self.say("dsim", f"job {name} finished; stopping the session")
+                    child.done = True
+                    return 0
+                if rc == 0:
+                    self.say("dsim", f"{name} exited normally")
+                    child.done = True
+                    continue
+                how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+                if child.restarts >= child.conf.restart_max:
+                    self.say("dsim", f"{name} {how}; gave up after {child.restarts} restarts")
+                    child.done = True
+                    if child.conf.job:
+                        return 1
+                    continue
+                delay = child.conf.restart_backoff_s * (2 ** child.restarts)
+                child.restarts += 1
+                child.popen = None
+                child.next_start = now + delay
+                self.say("dsim", f"{name} {how}; restart {child.restarts}/{child.conf.restart_max} in {delay:.2f} s")
+            if all(c.done for c in self.children.values()):
+                self.say("dsim", "no process left running")
+                return 1
+        return 0
+
+    def _shutdown(self) -> None:
+        running = [c for c in self.children.values() if c.popen is not None and c.popen.poll() is None]
+        for c in running:
+            c.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for c in running:
+            try:
+                c.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.say("dsim", f"{c.conf.name} ignored SIGTERM for {STOP_GRACE_S:.0f} s; killing it")
+                c.popen.kill()
+                c.popen.wait()
+        for c in running:
+            for t in c.pumps:
+                t.join(timeout=1.0)
+        if running:
+            self.say("dsim", f"stopped {', '.join(c.conf.name for c in running)}")
