@@ -57,6 +57,7 @@ class Peer:
     specs: dict[str, Var] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
     subscribed: bool = False
+    syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
     pending: deque = field(default_factory=lambda: deque(maxlen=PENDING_FRAMES))
 
 
@@ -104,7 +105,7 @@ class Bus:
     def __init__(self, session: str, process: str, *, host: str = "localhost", zenoh_settings: dict | None = None,
                  outputs: Iterable[Var] = (), inputs: Iterable[str] = (), period: float = 1e-3,
                  meta: dict[str, Any] | None = None, observer: bool = False, queue_len: int = 100_000,
-                 max_frame_bytes: int = codec.MAX_FRAME_BYTES,
+                 max_frame_bytes: int = codec.MAX_FRAME_BYTES, history: int = 2000,
                  on_set: Callable[[str, Any], None] | None = None) -> None:
         self.session_name = session
         self.process = process
@@ -135,6 +136,8 @@ class Bus:
         self._pending_stream: list[tuple] = []
         self._pending_blob: dict[str, tuple] = {}
         self._queues: dict[str, deque] = {}
+        # the last `history` samples of each stream output, served to late joiners with the snapshot
+        self._history = {n: deque(maxlen=history) for n, v in self.outputs.items() if v.kind == "stream"}
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
         self._waiting = 0  # threads blocked in wait(): writes notify only when someone listens
@@ -222,6 +225,7 @@ class Bus:
                     self._pending_state[name] = (name, seq, t, wired)
                 elif kind == "stream":
                     self._pending_stream.append((name, seq, t, wired))
+                    self._history[name].append((name, seq, t, wired))
                 else:
                     self._pending_blob[name] = (name, seq, t, wired)
             if self._waiting:
@@ -385,11 +389,11 @@ class Bus:
             return
         with self._lock:
             peer = self._peers.get(sender)
-            if peer is None or peer.incarnation != frame.incarnation:
+            if peer is None or peer.incarnation != frame.incarnation or peer.syncing:
                 if peer is None:
                     peer = self._peers[sender] = Peer(sender, incarnation=-1)
                 peer.pending.append(frame)
-                if len(peer.pending) % 200 == 1:  # ask again now and then if a fetch failed
+                if not peer.syncing and len(peer.pending) % 200 == 1:  # ask again now and then if a fetch failed
                     self._tasks.put(sender)
                 return
             self._apply(peer, frame, live=True)
@@ -411,8 +415,6 @@ class Bus:
                 self._reject(f"{exc} (from {peer.process})")
                 continue
             old = self._table.get(name)
-            if not live and spec.kind == "stream" and old is not None and old.incarnation == frame.incarnation:
-                continue  # live samples of this stream already flow; a snapshot would only open a gap
             if old is not None and old.incarnation == frame.incarnation:
                 if seq <= old.seq:
                     continue
@@ -421,7 +423,7 @@ class Bus:
             s = Sample(v, t_ns, seq, frame.incarnation)
             self._table[name] = s
             changed = True
-            if live and spec.kind == "stream" and self._wants(name):
+            if spec.kind == "stream" and self._wants(name):
                 q = self._queues.get(name)
                 if q is None:
                     q = self._queues[name] = deque(maxlen=self.queue_len)
@@ -507,6 +509,7 @@ class Bus:
             peer.incarnation = int(meta.get("incarnation", -1))
             subscribe = interested and not peer.subscribed and not self._wildcard()
             peer.subscribed = peer.subscribed or interested
+            peer.syncing = interested
         if subscribe:
             s = self.session_name
             self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._on_frame),
@@ -523,6 +526,7 @@ class Bus:
                         if frame.incarnation == peer.incarnation:
                             self._apply(peer, frame, live=False)
         with self._lock:
+            peer.syncing = False
             held, peer.pending = list(peer.pending), deque(maxlen=PENDING_FRAMES)
             for frame in held:
                 if frame.incarnation == peer.incarnation:
@@ -541,7 +545,10 @@ class Bus:
 
     def snapshot_frame(self) -> bytes:
         with self._lock:
-            entries = [(n, s.seq, s.t_ns, s.value) for n, s in self._table.items() if n in self.outputs]
+            entries = [(n, s.seq, s.t_ns, s.value) for n, s in self._table.items()
+                       if n in self.outputs and n not in self._history]
+            for samples in self._history.values():
+                entries += samples
         return codec.encode_frame(self.process, self.incarnation, self._frame_seq, time.time_ns(), FULL, entries)
 
     def _on_snapshot_query(self, query: zenoh.Query) -> None:

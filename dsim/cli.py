@@ -17,7 +17,7 @@ from . import __version__, keys
 from .bus import Bus, Sample
 from .codec import FrameError, decode_frame
 from .config import Config, ConfigError, Host, load
-from .spec import Var, VarError
+from .spec import Var
 
 DISCOVERY_S = 1.5
 
@@ -136,7 +136,7 @@ def cmd_ls(args: argparse.Namespace) -> int:
             m = everything.get(name, {})
             h = health(bus, name) if name in everything else {}
             rows.append([name, tokens.get(name, m.get("host", "?")), str(m.get("pid", "?")),
-                         "yes" if name in tokens else "no", f"{h.get('target_hz') or 0:g}",
+                         "yes" if name in tokens else "no", f"{m.get('rate') or 0:g}",
                          f"{h.get('rate_hz', 0.0):.1f}", f"{h.get('cpu_pct', 0.0):.1f}",
                          str(h.get("overruns", "")), h.get("state", "?"), (h.get("last_error") or "")[:60]])
         if args.json:
@@ -238,20 +238,19 @@ def cmd_hz(args: argparse.Namespace) -> int:
 
 
 def parse_value(text: str, spec: Var) -> Any:
-    """A command-line value for `spec`: YAML scalars and lists; bytes as text or 0x-hex."""
+    """A command-line value for `spec` (YAML scalars and lists; bytes as text or 0x-hex); the owner validates."""
     if spec.dtype == "str":
         return text
     if spec.dtype == "bytes":
-        return bytes.fromhex(text[2:]) if text.startswith("0x") else text.encode()
+        try:
+            return bytes.fromhex(text[2:]) if text.startswith("0x") else text.encode()
+        except ValueError:
+            raise CliError(f"cannot parse {text!r} as hex bytes for {spec.name}") from None
     try:
-        value = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError:
         raise CliError(f"cannot parse {text!r} as a value for {spec.name} ({spec.dtype}, shape {spec.shape})") \
             from None
-    try:
-        return spec.validate(np.asarray(value) if isinstance(value, list) else value)
-    except VarError as exc:
-        raise CliError(str(exc)) from None
 
 
 def cmd_set(args: argparse.Namespace) -> int:

@@ -1,0 +1,74 @@
+"""`dsim up`: log prefixes, restarts after kill -9, the restart limit, the job, and clean stops."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+
+from tests.conftest import wait_for
+
+TUNNEL = """\
+tunnel:
+  module: processes.tunnel
+  restart: {max: 3, backoff_s: 0.1}
+"""
+
+
+def pid_of(up, name: str) -> int:
+    r = up.dsim("ls", "--json")
+    procs = json.loads(r.stdout)["processes"] if r.returncode == 0 else {}
+    return procs[name]["pid"] if name in procs else -1
+
+
+def test_a_killed_process_is_restarted(up):
+    u = up(TUNNEL)
+    u.wait_alive(["tunnel"])
+    first = pid_of(u, "tunnel")
+    os.kill(first, signal.SIGKILL)
+    wait_for(lambda: "tunnel killed by signal 9; restart 1/3" in u.output(), 10, what="restart notice")
+    wait_for(lambda: pid_of(u, "tunnel") not in (-1, first), 10, interval=0.2, what="a new tunnel process")
+    assert re.search(r"^\[dsim\s*\] started tunnel \(pid \d+", u.output(), re.M)
+
+
+def test_a_process_that_keeps_crashing_is_given_up(up):
+    u = up("""\
+        crasher:
+          module: tests.procs.crasher
+          restart: {max: 2, backoff_s: 0.05}
+        """)
+    wait_for(lambda: "gave up after 2 restarts" in u.output(), 20, what="giving up")
+    out = u.output()
+    assert re.search(r"^\[crasher\s*\] .*deliberate crash for the test", out, re.M)  # child logs, prefixed
+    assert "restart 1/2" in out and "restart 2/2" in out
+    wait_for(lambda: u.proc.poll() is not None, 10, what="launcher exit")
+    assert u.proc.returncode == 1 and "no process left running" in u.output()
+
+
+def test_the_job_ending_stops_the_session(up):
+    u = up("""\
+        wave:
+          module: processes.demo.wave
+        meter:
+          module: processes.demo.meter
+          job: true
+          params: {seconds: 1.0}
+        """)
+    wait_for(lambda: u.proc.poll() is not None, 20, what="session end")
+    out = u.output()
+    assert u.proc.returncode == 0, out
+    assert "job meter finished; stopping the session" in out and "stopped wave" in out
+    summary = json.loads(re.search(r"meter: summary (\{.*\})", out).group(1))
+    assert summary["samples"] > 500 and summary["missing_in_sequence"] == 0
+
+
+def test_sigint_stops_every_process(up):
+    u = up(TUNNEL)
+    u.wait_alive(["tunnel"])
+    pid = pid_of(u, "tunnel")
+    os.killpg(u.proc.pid, signal.SIGINT)
+    assert u.proc.wait(timeout=15) == 0
+    assert "stopped tunnel" in u.output()
+    wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
+             5, what="tunnel gone")
