@@ -82,7 +82,8 @@ class RxStats:
     def __init__(self, window: int = 4096) -> None:
         self.frames = 0
         self.rejected = 0
-        self.lost = 0
+        self.lost = 0  # stream samples missing even after a repair
+        self.repairs = 0  # gaps repaired from the owner's stream history
         self.last_error = ""
         self.latency_ns = np.zeros(window, np.int64)
         self._n = 0
@@ -396,7 +397,23 @@ class Bus:
                 if not peer.syncing and len(peer.pending) % 200 == 1:  # ask again now and then if a fetch failed
                     self._tasks.put(sender)
                 return
+            if self._stream_gap(peer, frame):
+                # a dropped frame: hold this one and fetch the owner's stream history, then apply in order
+                self.rx.repairs += 1
+                peer.syncing = True
+                peer.pending.append(frame)
+                self._tasks.put(sender)
+                return
             self._apply(peer, frame, live=True)
+
+    def _stream_gap(self, peer: Peer, frame: codec.Frame) -> bool:
+        for name, seq, _t, _v in frame.entries:
+            spec = peer.specs.get(name)
+            if spec is not None and spec.kind == "stream":
+                old = self._table.get(name)
+                if old is not None and old.incarnation == frame.incarnation and type(seq) is int and seq > old.seq + 1:
+                    return True
+        return False
 
     def _apply(self, peer: Peer, frame: codec.Frame, live: bool) -> None:
         """Validate and store a frame's entries (caller holds the lock)."""

@@ -16,7 +16,7 @@ from .runtime import Process
 
 NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 TOP_KEYS = {"session", "sync_period_ms", "zenoh", "hosts"}
-ZENOH_KEYS = {"multicast", "extra"}
+ZENOH_KEYS = {"mode", "multicast", "extra"}
 HOST_KEYS = {"address", "hostnames", "router", "connect", "processes"}
 PROC_KEYS = {"module", "driver", "rate", "spin_us", "job", "restart", "params"}
 RESTART_KEYS = {"max", "backoff_s"}
@@ -56,6 +56,7 @@ class Config:
     path: Path
     session: str
     sync_period_ms: float = 1.0
+    mode: str = "peer"  # how processes join: peer (direct links between them) or client (all via the router)
     multicast: bool = False
     zenoh_extra: dict[str, Any] = field(default_factory=dict)
     hosts: dict[str, Host] = field(default_factory=dict)
@@ -90,7 +91,8 @@ class Config:
                 "multicast": self.multicast, "extra": self.zenoh_extra}
 
     def process_settings(self, host: Host) -> dict[str, Any]:
-        return {"mode": "peer", "listen": [f"tcp/{host.address}:0"], "connect": [host.router],
+        listen = [f"tcp/{host.address}:0"] if self.mode == "peer" else []
+        return {"mode": self.mode, "listen": listen, "connect": [host.router],
                 "multicast": self.multicast, "extra": self.zenoh_extra}
 
     def client_settings(self, host: Host, connect: list[str] | None = None) -> dict[str, Any]:
@@ -221,6 +223,10 @@ def load(path: str | os.PathLike) -> Config:
     else:
         for key in set(z) - ZENOH_KEYS:
             errors.append(f"zenoh.{key}: unknown key (known: {', '.join(sorted(ZENOH_KEYS))})")
+        if z.get("mode", "peer") not in ("peer", "client"):
+            errors.append(f"zenoh.mode: expected peer or client, got {z['mode']!r}")
+        else:
+            cfg.mode = z.get("mode", "peer")
         if not isinstance(z.get("multicast", False), bool):
             errors.append(f"zenoh.multicast: expected true or false, got {z['multicast']!r}")
         cfg.multicast = bool(z.get("multicast", False))

@@ -129,6 +129,7 @@ class Process:
             "overruns": self.loop.overruns if self.loop else 0, "skipped": self.loop.skipped if self.loop else 0,
             "steps": self._steps, "step_p50_us": float(p50), "step_p99_us": float(p99), "cpu_pct": cpu_pct,
             "tx_frames": self.bus.tx_frames, "rx_frames": rx.frames, "rx_rejected": rx.rejected, "rx_lost": rx.lost,
+            "rx_repairs": rx.repairs,
             "rx_latency_p50_us": lat50, "rx_latency_p99_us": lat99,
             "last_error": self.last_error or rx.last_error,
         }

@@ -182,3 +182,19 @@ def test_nothing_is_sent_when_nothing_changed(make_bus):
     w.end_step()
     w.flush()
     assert w.tx_frames == 0
+
+
+def test_a_dropped_stream_frame_is_repaired_from_the_owner_history(make_bus):
+    w = make_bus("w", outputs=[Var("w.s", kind="stream")])
+    reader = make_bus("reader", inputs=["w.s"])
+    w.write("w.s", 1.0)
+    w.end_step()
+    wait_for(lambda: reader.read("w.s"), 5, what="first sample")
+    w.write("w.s", 2.0)
+    w._pending_stream.clear()  # the frame carrying sample 2 is lost on the way (as zenoh's DROP would)
+    w.write("w.s", 3.0)
+    w.end_step()
+    got = []
+    wait_for(lambda: got.extend(reader.take("w.s")) or len(got) >= 3, 5, what="samples after the gap")
+    assert [s.value for s in got] == [1.0, 2.0, 3.0]
+    assert reader.rx.repairs == 1 and reader.rx.lost == 0

@@ -83,7 +83,8 @@ def test_a_process_name_on_two_hosts(tmp_path):
     ("session: 'has space'\nhosts: {a: {}}\n", "session: expected a name"),
     ("session: s\nhosts: {}\n", "hosts: expected a mapping"),
     ("session: s\nsync_period_ms: 0\nhosts: {a: {}}\n", "sync_period_ms: expected a number > 0"),
-    ("session: s\nzenoh: {mode: client}\nhosts: {a: {}}\n", "zenoh.mode: unknown key"),
+    ("session: s\nzenoh: {mode: router}\nhosts: {a: {}}\n", "zenoh.mode: expected peer or client, got 'router'"),
+    ("session: s\nzenoh: {scouting: true}\nhosts: {a: {}}\n", "zenoh.scouting: unknown key"),
     ("session: s\nhosts: {a: {connect: tcp/x}}\n", "hosts.a.connect: expected a list of strings"),
     ("session: s\nhsots: {}\nhosts: {a: {}}\n", "hsots: unknown key"),
 ])
