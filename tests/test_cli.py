@@ -108,3 +108,15 @@ def test_bad_hosts_file(tmp_path):
     u.hosts = bad
     r = u.dsim("ls")
     assert r.returncode == 1 and "cannot import 'processes.nope'" in r.stderr
+
+
+def test_a_session_with_no_processes(router, tmp_path):
+    hosts = write_hosts(tmp_path / "hosts.yaml", "", session="empty", port=int(router.rsplit(":", 1)[1]))
+    u = Up.__new__(Up)
+    u.hosts = hosts
+    for verb in (("ls",), ("echo", "a.b", "--once"), ("hz", "a.b", "--duration", "1"), ("monitor", "--duration", "2.6")):
+        r = u.dsim(*verb)
+        if verb[0] == "monitor":  # the monitor keeps watching an empty session and says so
+            assert r.returncode == 0 and "no processes in session empty" in r.stdout, r
+        else:
+            assert r.returncode == 1 and "session empty has no processes" in r.stderr, (verb, r.stderr)
