@@ -17,7 +17,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, NamedTuple
+from typing import Any, Iterable, NamedTuple
 
 import numpy as np
 import zenoh
@@ -29,8 +29,8 @@ from .spec import Var, VarError
 log = logging.getLogger("dsim.bus")
 
 QUERY_TIMEOUT = 2.0
-PENDING_FRAMES = 2000
-BURST = 2.0  # frames the sync engine may send back to back before the 1-per-period limit applies  # frames held per peer while its spec is being fetched
+PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
+BURST = 2.0  # frames the sync engine may send back to back before the 1-per-period limit applies
 
 
 class Sample(NamedTuple):
@@ -106,8 +106,7 @@ class Bus:
     def __init__(self, session: str, process: str, *, host: str = "localhost", zenoh_settings: dict | None = None,
                  outputs: Iterable[Var] = (), inputs: Iterable[str] = (), period: float = 1e-3,
                  meta: dict[str, Any] | None = None, observer: bool = False, queue_len: int = 100_000,
-                 max_frame_bytes: int = codec.MAX_FRAME_BYTES, history: int = 2000,
-                 on_set: Callable[[str, Any], None] | None = None) -> None:
+                 max_frame_bytes: int = codec.MAX_FRAME_BYTES, history: int = 2000) -> None:
         self.session_name = session
         self.process = process
         self.host = host
@@ -123,7 +122,6 @@ class Bus:
         self.max_frame_bytes = max_frame_bytes
         self.queue_len = queue_len
         self.meta_extra = dict(meta or {})
-        self.on_set = on_set
         self.rx = RxStats()
         self.tx_frames = 0
 
@@ -152,6 +150,7 @@ class Bus:
         self._log_times: dict[str, float] = {}
         self._want_cache: dict[str, bool] = {}
         self.z: zenoh.Session | None = None
+        self._threads: list[threading.Thread] = []
         self._decl: list[Any] = []
 
     # ------------------------------------------------------------------ lifecycle
@@ -173,10 +172,13 @@ class Bus:
         if self._wildcard():
             self._decl += [self.z.declare_subscriber(f"dsim/{s}/frame/*", self._on_frame),
                            self.z.declare_subscriber(f"dsim/{s}/blob/*", self._on_frame)]
-        threading.Thread(target=self._worker, name=f"dsim-discovery-{p}", daemon=True).start()
+        self._threads = [threading.Thread(target=self._worker, name=f"dsim-discovery-{p}", daemon=True)]
+        if not self.observer:
+            self._threads.append(threading.Thread(target=self._flusher, name=f"dsim-flush-{p}", daemon=True))
+        for t in self._threads:
+            t.start()
         self._decl.append(self.z.liveliness().declare_subscriber(f"dsim/{s}/alive/**", self._on_alive, history=True))
         if not self.observer:
-            threading.Thread(target=self._flusher, name=f"dsim-flush-{p}", daemon=True).start()
             self._token = self.z.liveliness().declare_token(keys.alive(s, self.host, p))
         return self
 
@@ -192,6 +194,8 @@ class Bus:
         self._tasks.put(None)
         if self.z is not None:
             self.z.close()
+        for t in self._threads:  # none may still be inside zenoh when the interpreter exits
+            t.join(timeout=QUERY_TIMEOUT + 1.0)
 
     def __enter__(self) -> Bus:
         return self.open()
@@ -586,8 +590,6 @@ class Bus:
                 value = np.asarray(value)
             seq = self.write(name, value)
             self.flush()
-            if self.on_set is not None:
-                self.on_set(name, self._table[name].value)
             query.reply(keys.setter(self.session_name, self.process), codec.pack({"ok": True, "var": name, "seq": seq,
                                                     "value": self._table[name].value}))
         except (VarError, FrameError) as exc:

@@ -135,15 +135,16 @@ class Process:
         }
 
     def _health_loop(self) -> None:
-        name = f"{self.name}.health"
-        wall, cpu = time.perf_counter(), time.process_time()
         while not self._stop.wait(HEALTH_PERIOD):
-            w, c = time.perf_counter(), time.process_time()
-            pct = 100.0 * (c - cpu) / (w - wall) if w > wall else 0.0
-            wall, cpu = w, c
-            h = self.health(round(pct, 2))
-            self.bus.write(name, json.dumps(_finite(h)))
-            self.bus.end_step()
+            self._write_health()
+
+    def _write_health(self) -> None:
+        w, c = time.perf_counter(), time.process_time()
+        wall, cpu = self._cpu_mark
+        self._cpu_mark = (w, c)
+        pct = 100.0 * (c - cpu) / (w - wall) if w > wall else 0.0
+        self.bus.write(f"{self.name}.health", json.dumps(_finite(self.health(round(pct, 2)))))
+        self.bus.end_step()
 
     def serve(self) -> int:
         """Run the whole life of the process; returns the exit code."""
@@ -152,11 +153,13 @@ class Process:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self._stop.set())
         self.bus.open()
+        self._cpu_mark = (time.perf_counter(), time.process_time())
+        health = threading.Thread(target=self._health_loop, name=f"dsim-health-{self.name}", daemon=True)
+        health.start()
         code = 0
         try:
             self.setup()
             self.state = "running"
-            threading.Thread(target=self._health_loop, name=f"dsim-health-{self.name}", daemon=True).start()
             self.run()
         except Exception as exc:  # noqa: BLE001 - report, then exit non-zero so the launcher restarts us
             self.state = "fault"
@@ -170,6 +173,10 @@ class Process:
             except Exception:  # noqa: BLE001
                 log.error("%s teardown failed:\n%s", self.name, traceback.format_exc())
                 code = code or 1
+            health.join()
+            if code == 0:
+                self.state = "stopped"
+            self._write_health()  # the last word: `dsim ls` and the monitor show a fault and its cause
             self.bus.close()
         return code
 

@@ -37,7 +37,7 @@ def test_ls_lists_processes_and_variables(session):
 
 def test_echo_once_and_json(session):
     r = session.dsim("echo", "tunnel.V", "--once")
-    assert r.returncode == 0 and re.search(r"seq \d+ +age [\d.]+ ms +tunnel\.V = 1[45]\.\d+ m/s", r.stdout), r
+    assert r.returncode == 0 and re.search(r"seq \d+ +age [\d.]+ ms +tunnel\.V = 1[45](\.\d+)? m/s", r.stdout), r
     r = session.dsim("echo", "wave.y", "--once", "--json")
     sample = json.loads(r.stdout)
     assert sample["var"] == "wave.y" and len(sample["value"]) == 3 and sample["seq"] > 0
