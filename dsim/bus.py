@@ -30,7 +30,8 @@ log = logging.getLogger("dsim.bus")
 
 QUERY_TIMEOUT = 2.0
 PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
-BURST = 2.0  # frames the sync engine may send back to back before the 1-per-period limit applies
+BURST = 2.0  # frames the sync engine may send back to back before the rate limit applies
+HEADROOM = 1.25  # the limit is 1.25 frames per sync period on average
 
 
 class Sample(NamedTuple):
@@ -98,6 +99,19 @@ class RxStats:
             return (float("nan"), float("nan"))
         p50, p99 = np.percentile(self.latency_ns[:n], [50, 99]) / 1e3
         return float(p50), float(p99)
+
+
+def _merge(frames: list[codec.Frame]) -> list:
+    """The entries of a snapshot and of the frames held meanwhile as one list: each seq of each
+    variable once, oldest first, so that nothing is skipped as older than the snapshot."""
+    samples: dict[str, dict[int, list]] = {}
+    for f in frames:
+        for e in f.entries:
+            samples.setdefault(e[0], {})[e[1]] = e
+    out = []
+    for name, by_seq in samples.items():
+        out += [by_seq[k] for k in sorted(by_seq)]
+    return out
 
 
 class Bus:
@@ -245,13 +259,16 @@ class Bus:
         if self._tokens(now) >= 1.0:
             self._send(now)
         elif self._flush_at is None:
-            self._flush_at = now + (1.0 - self._tokens(now)) * self.period
+            self._flush_at = now + (1.0 - self._tokens(now)) * self.period / HEADROOM
             self._wake.set()
 
     def _tokens(self, now: float) -> float:
-        """A token bucket: one frame per period on average, bursts of BURST, so that a writer ticking at
-        exactly the sync rate is never deferred by its own jitter."""
-        return min(BURST, self._budget + (now - self._budget_t) / self.period)
+        """A token bucket refilled HEADROOM times faster than one frame per period, bursts of BURST.
+
+        A bucket refilled at exactly the rate of a writer that ticks at the sync rate never fills up
+        again after one deferral (it would defer every frame from then on); the headroom lets it recover
+        within a few ticks, and a faster writer is still held to HEADROOM frames per period."""
+        return min(BURST, self._budget + (now - self._budget_t) * HEADROOM / self.period)
 
     def flush(self, force: bool = False) -> None:
         """An explicit flush: like end_step; with force, send now whatever the period."""
@@ -297,10 +314,9 @@ class Bus:
     # ------------------------------------------------------------------ reading
     def read(self, name: str) -> Sample | None:
         """The latest value of a variable (None before the first one arrives). Never blocks."""
-        sample = self._table.get(name)
-        if sample is None and name not in self.outputs and not self._wants(name):
+        if name not in self.outputs and not self._wants(name):
             raise VarError(f"{name} is neither an output nor an input of {self.process}")
-        return sample
+        return self._table.get(name)
 
     def value(self, name: str, default: Any = None) -> Any:
         sample = self.read(name)
@@ -408,22 +424,32 @@ class Bus:
                 peer.pending.append(frame)
                 self._tasks.put(sender)
                 return
-            self._apply(peer, frame, live=True)
+            self._apply(peer, frame.incarnation, frame.entries, frame.t_ns)
 
     def _stream_gap(self, peer: Peer, frame: codec.Frame) -> bool:
+        """Does a stream sample of this frame skip a seq after what the table (or this frame) has?"""
+        last: dict[str, int] = {}
         for name, seq, _t, _v in frame.entries:
             spec = peer.specs.get(name)
-            if spec is not None and spec.kind == "stream":
-                old = self._table.get(name)
-                if old is not None and old.incarnation == frame.incarnation and type(seq) is int and seq > old.seq + 1:
+            if spec is not None and spec.kind == "stream" and self._wants(name):
+                prev = last.get(name)
+                if prev is None:
+                    old = self._table.get(name)
+                    prev = old.seq if old is not None and old.incarnation == frame.incarnation else None
+                if prev is not None and seq > prev + 1:
                     return True
+                last[name] = seq
         return False
 
-    def _apply(self, peer: Peer, frame: codec.Frame, live: bool) -> None:
-        """Validate and store a frame's entries (caller holds the lock)."""
+    def _apply(self, peer: Peer, incarnation: int, entries: list, frame_t_ns: int | None = None) -> None:
+        """Validate and store entries of one peer's incarnation, oldest first (caller holds the lock).
+
+        frame_t_ns: the header time of a live frame, for the transit latency; None for merged catch-ups."""
         now = time.time_ns()
         changed = False
-        for name, seq, t_ns, value in frame.entries:
+        for name, seq, t_ns, value in entries:
+            if not self._wants(name):
+                continue
             spec = peer.specs.get(name)
             if spec is None:
                 owner = self._owner.get(name)
@@ -431,27 +457,27 @@ class Bus:
                 self._reject(f"{name} from {peer.process} refused: unknown variable ({rule})")
                 continue
             try:
-                v = spec.validate(value)
+                v = spec.validate(value, fresh=True)
             except VarError as exc:
                 self._reject(f"{exc} (from {peer.process})")
                 continue
             old = self._table.get(name)
-            if old is not None and old.incarnation == frame.incarnation:
+            if old is not None and old.incarnation == incarnation:
                 if seq <= old.seq:
                     continue
-                if live and spec.kind == "stream" and seq > old.seq + 1:
+                if spec.kind == "stream" and seq > old.seq + 1:
                     self.rx.lost += seq - old.seq - 1
-            s = Sample(v, t_ns, seq, frame.incarnation)
+            s = Sample(v, t_ns, seq, incarnation)
             self._table[name] = s
             changed = True
-            if spec.kind == "stream" and self._wants(name):
+            if spec.kind == "stream":
                 q = self._queues.get(name)
                 if q is None:
                     q = self._queues[name] = deque(maxlen=self.queue_len)
                 q.append(s)
-        if live:
+        if frame_t_ns is not None:
             self.rx.frames += 1
-            self.rx.latency(now - frame.t_ns)
+            self.rx.latency(now - frame_t_ns)
         if changed:
             self._generation += 1
             self._changed.notify_all()
@@ -535,25 +561,21 @@ class Bus:
             s = self.session_name
             self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._on_frame),
                            self.z.declare_subscriber(keys.blob(s, process), self._on_frame)]
+        snapshots = []
         if interested:
             for ok, raw in self.query(keys.snapshot(self.session_name, process)):
                 if ok and isinstance(raw, bytes):
                     try:
-                        frame = codec.decode_frame(raw, self.max_frame_bytes)
+                        snapshots.append(codec.decode_frame(raw, self.max_frame_bytes))
                     except FrameError as exc:
                         self._reject(f"snapshot of {process} rejected: {exc}")
-                        continue
-                    with self._lock:
-                        if frame.incarnation == peer.incarnation:
-                            self._apply(peer, frame, live=False)
         with self._lock:
             peer.syncing = False
             held, peer.pending = list(peer.pending), deque(maxlen=PENDING_FRAMES)
-            for frame in held:
-                if frame.incarnation == peer.incarnation:
-                    self._apply(peer, frame, live=True)
-                else:
-                    peer.pending.append(frame)
+            current = [f for f in snapshots + held if f.incarnation == peer.incarnation]
+            peer.pending.extend(f for f in held if f.incarnation != peer.incarnation)
+            self._apply(peer, peer.incarnation, _merge(current))
+            self.rx.frames += sum(f in held for f in current)
 
     # ------------------------------------------------------------------ queryables (zenoh threads: quick work only)
     def describe(self) -> dict[str, Any]:

@@ -286,6 +286,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     bus = connect(args, inputs=tuple(args.patterns) or ("*",))
     try:
         n = record(bus, args.output, duration=args.duration)
+    except OSError as exc:
+        raise CliError(f"cannot record to {args.output}: {exc}") from None
     finally:
         bus.close()
     print(f"recorded {n} messages to {args.output}")
@@ -296,7 +298,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .recording import replay
 
     cfg, host = _config(args)
-    n = replay(args.input, cfg.session, cfg.client_settings(host, args.connect), rate=args.rate)
+    try:
+        n = replay(args.input, cfg.session, cfg.client_settings(host, args.connect), rate=args.rate)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot replay {args.input}: {exc}") from None
     print(f"replayed {n} messages from {args.input}")
     return 0
 

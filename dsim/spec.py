@@ -93,10 +93,12 @@ class Var:
             return np.zeros(self.shape, self.numpy_dtype)
         return {"float64": 0.0, "int64": 0, "bool": False, "str": "", "bytes": b""}[self.dtype]
 
-    def validate(self, value: Any) -> Any:
-        """Return the value in canonical form (python scalar or read-only array) or raise VarError."""
+    def validate(self, value: Any, fresh: bool = False) -> Any:
+        """Return the value in canonical form (python scalar or read-only array) or raise VarError.
+
+        fresh: a read-only array of the right dtype that nobody else holds (just decoded) is kept as is."""
         if self.shape:
-            return self._validate_array(value)
+            return self._validate_array(value, fresh)
         return self._validate_scalar(value)
 
     # --- scalars: fast paths for the common python types
@@ -133,7 +135,7 @@ class Var:
             return bytes(value)
         raise self._error(value, "dtype bytes expects bytes")
 
-    def _validate_array(self, value: Any) -> np.ndarray:
+    def _validate_array(self, value: Any, fresh: bool = False) -> np.ndarray:
         if isinstance(value, np.ndarray):
             arr = value
         elif isinstance(value, (list, tuple)):
@@ -146,25 +148,30 @@ class Var:
         if arr.shape != self.shape:
             raise self._error(value, f"shape {arr.shape} is not the declared {self.shape}")
         k = arr.dtype.kind
+        copy = not (fresh and arr.dtype == self.numpy_dtype and not arr.flags.writeable)
         if self.dtype == "float64":
             if k not in "fiu":
                 raise self._error(value, "dtype float64 expects real numbers")
-            arr = np.array(arr, dtype=np.float64)
+            if copy:
+                arr = np.array(arr, dtype=np.float64)
             if not self.nonfinite and not np.isfinite(arr).all():
                 raise self._error(value, "must be finite")
         elif self.dtype == "int64":
             if k not in "iu":
                 raise self._error(value, "dtype int64 expects integers")
-            arr = np.array(arr, dtype=np.int64)
+            if copy:
+                arr = np.array(arr, dtype=np.int64)
         else:
             if k != "b":
                 raise self._error(value, "dtype bool expects true or false")
-            arr = np.array(arr, dtype=bool)
+            if copy:
+                arr = np.array(arr, dtype=bool)
         if self.limits is not None and arr.size:
             lo, hi = self.limits
             if arr.min() < lo or arr.max() > hi:
                 raise self._error(value, f"outside the limits [{lo:g}, {hi:g}]")
-        arr.flags.writeable = False
+        if copy:
+            arr.flags.writeable = False
         return arr
 
     def _check_limits(self, v: float, raw: Any) -> None:

@@ -96,6 +96,8 @@ def test_malformed_frames_are_rejected_and_the_receiver_keeps_serving(make_bus, 
     wait_for(lambda: reader.read("w.x"), 5, what="first value")
     z = zenoh.open(zenoh_config(peer(router)))
     key = keys.frame(session_name, "w")
+    pub = z.declare_publisher(key)
+    wait_for(lambda: pub.matching_status.matching, 5, what="the reader's subscription to reach the intruder")
     inc = w.incarnation
 
     def frame(*entries, process="w"):
@@ -120,7 +122,7 @@ def test_malformed_frames_are_rejected_and_the_receiver_keeps_serving(make_bus, 
     try:
         for payload, words in cases:
             before = reader.rx.rejected
-            z.put(key, payload)
+            pub.put(payload)
             wait_for(lambda: reader.rx.rejected > before, 5, what=f"rejection of {words!r}")
             assert words in reader.rx.last_error, (words, reader.rx.last_error)
         assert reader.read("w.x").value == 1.0 and reader.read("w.arr") is None  # nothing bad was stored
@@ -173,7 +175,8 @@ def test_frames_are_coalesced_at_the_sync_rate(make_bus):
     assert wait_for(lambda: (s := reader.read("w.x")) is not None and s.value == 100.0, 5, what="last value")
     got = reader.take("w.s")
     assert [s.value for s in got] == [float(i) for i in range(1, 101)]  # every stream sample, in order
-    assert reader.rx.frames - frames <= 4  # bursts of 2, then one frame per period
+    assert reader.rx.frames - frames <= 4  # bursts of 2, then about one frame per period
+    assert reader.rx.repairs == 0  # several samples in one frame are not a gap
     assert w.tx_frames - 1 == reader.rx.frames - frames
 
 
@@ -198,3 +201,14 @@ def test_a_dropped_stream_frame_is_repaired_from_the_owner_history(make_bus):
     wait_for(lambda: got.extend(reader.take("w.s")) or len(got) >= 3, 5, what="samples after the gap")
     assert [s.value for s in got] == [1.0, 2.0, 3.0]
     assert reader.rx.repairs == 1 and reader.rx.lost == 0
+
+
+def test_a_burst_while_the_reader_discovers_the_writer_loses_nothing(make_bus):
+    reader = make_bus("reader", inputs=["*"])
+    w = make_bus("w", outputs=[Var("w.s", "int64", kind="stream")])
+    for i in range(1, 3001):  # faster than discovery: held frames and the snapshot must merge in order
+        w.write("w.s", i)
+        w.end_step()
+    got = []
+    wait_for(lambda: got.extend(reader.take("w.s")) or len(got) >= 3000, 10, what="3000 samples")
+    assert [s.value for s in got] == list(range(1, 3001)) and reader.rx.lost == 0

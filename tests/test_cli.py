@@ -92,6 +92,18 @@ def test_record_writes_an_mcap_the_official_reader_opens(session, tmp_path):
     assert counts["wave.y"] > 1000  # 1 kHz stream for 1.5 s, every sample
 
 
+def test_replay_into_another_session_and_its_errors(session, router, tmp_path):
+    out = tmp_path / "v.mcap"
+    assert session.dsim("record", "-o", str(out), "tunnel.V", "--duration", "1").returncode == 0
+    other = Up.__new__(Up)
+    other.hosts = write_hosts(tmp_path / "other.yaml", "", session="other", port=int(router.rsplit(":", 1)[1]))
+    r = other.dsim("replay", str(out), "--rate", "4")
+    assert r.returncode == 0 and re.search(r"replayed \d+ messages", r.stdout), r.stderr
+    for args, words in [((str(out), "--rate", "0"), "rate"), ((str(tmp_path / "absent.mcap"),), "absent.mcap")]:
+        r = other.dsim("replay", *args)
+        assert r.returncode == 1 and r.stderr.startswith("error: cannot replay") and words in r.stderr, r.stderr
+
+
 def test_no_session_running(tmp_path):
     hosts = write_hosts(tmp_path / "hosts.yaml", "", session="none", port=free_port())
     u = Up.__new__(Up)

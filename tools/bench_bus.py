@@ -1,0 +1,687 @@
+#!/usr/bin/env python3
+"""Benchmark of the dsim bus on one machine, against plain zenoh put/subscribe of the same bytes.
+
+    python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000]
+
+One zenoh router (started here, loopback only) and, one phase after another, each on its own session name:
+ring baseline (plain zenoh), ring dsim, ring baseline again, sync50 (50 scalars at --rate), idle.
+Workers are subprocesses of this script (hidden --worker role); they meet the parent through files
+(ready-NAME, start, NAME.json/NAME.npz) in a temporary folder. Progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import itertools
+import json
+import os
+import platform
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+
+from dsim import codec
+from dsim.bus import Bus, Peer, zenoh_config
+from dsim.rate import RateLoop, lower_timer_slack
+from dsim.runtime import Process
+from dsim.spec import Var
+
+READY_TIMEOUT = 30.0  # s for a worker to see its peer and get the start signal
+PRE_PERIOD = 0.01  # s between writes before the measurement, and the polling interval of every wait
+START_LEAD = 0.3  # s from the start signal to the start of the measurement
+DRAIN = 0.3  # s a ring worker keeps receiving after its window
+EXIT_TIMEOUT = 20.0  # s a worker has, after its window, to exit before it is killed
+STALE_NS = 10_000_000  # a state input that got no newer value for this long counts as a stale gap
+HEAD = struct.Struct("<qq")  # baseline payload prefix: sent t_ns, frame seq
+
+Arrays = dict[str, np.ndarray]
+
+
+# ---------------------------------------------------------------------------------------------- shared helpers
+def peer_settings(router: str) -> dict[str, Any]:
+    """A worker's zenoh settings: a peer on loopback, connected to the bench's router."""
+    return {"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [router]}
+
+
+def tune() -> None:
+    """What dsim.runtime.Process.serve() does before running: 1 ns timer slack, 1 ms GIL switch interval."""
+    lower_timer_slack()
+    sys.setswitchinterval(0.001)
+
+
+def sleep_until(t_wall: float) -> None:
+    """Sleep until a wall-clock time (time.time() seconds); at once if it is past."""
+    time.sleep(max(0.0, t_wall - time.time()))
+
+
+def dist_us(ns: np.ndarray) -> dict[str, float | int | None]:
+    """p50/p99/p99.9/max in µs of samples given in ns."""
+    if not len(ns):
+        return {"p50": None, "p99": None, "p99_9": None, "max": None, "samples": 0}
+    p50, p99, p999 = np.percentile(ns, [50, 99, 99.9]) / 1e3
+    return {"p50": round(float(p50), 1), "p99": round(float(p99), 1), "p99_9": round(float(p999), 1),
+            "max": round(float(np.max(ns)) / 1e3, 1), "samples": int(len(ns))}
+
+
+class Sync:
+    """One worker's side of the file handshake: touch ready-NAME, read `start` (a wall-clock time written by
+    the parent), write NAME.npz then NAME.json (renamed into place, so the parent never reads half a file)."""
+
+    def __init__(self, folder: Path, name: str) -> None:
+        self.folder, self.name = folder, name
+
+    def ready(self) -> None:
+        (self.folder / f"ready-{self.name}").touch()
+
+    def start_time(self) -> float | None:
+        try:
+            return float((self.folder / "start").read_text())
+        except (FileNotFoundError, ValueError):
+            return None
+
+    def result(self, data: dict[str, Any], **arrays: np.ndarray) -> None:
+        np.savez(self.folder / f"{self.name}.npz", **arrays)
+        tmp = self.folder / f"{self.name}.json.tmp"
+        tmp.write_text(json.dumps(data))
+        tmp.rename(self.folder / f"{self.name}.json")
+
+
+def start_after(sync: Sync, tick: Callable[[], bool]) -> float:
+    """Call tick() every PRE_PERIOD; once it returns True (the peer is seen) say ready, and keep ticking until
+    the parent's start time, which is returned. Bounded by READY_TIMEOUT."""
+    deadline = time.monotonic() + READY_TIMEOUT
+    seen = False
+    while time.monotonic() < deadline:
+        if tick() and not seen:
+            seen = True
+            sync.ready()
+        t0 = sync.start_time() if seen else None
+        if t0 is not None and time.time() >= t0 - PRE_PERIOD:
+            return t0
+        time.sleep(PRE_PERIOD)
+    raise TimeoutError(f"{sync.name}: {'no start signal' if seen else 'peer not seen'} within {READY_TIMEOUT:.0f} s")
+
+
+def timed_loop(rate: float, seconds: float, step: Callable[[], Any]) -> tuple[dict[str, Any], np.ndarray]:
+    """step() on a RateLoop for `seconds`: CPU % of one core over the window and every tick's lateness (ns),
+    as RateLoop.wait() measured it (read from its ring buffer after each tick, so none is overwritten)."""
+    loop = RateLoop(rate)
+    late: list[float] = []
+    w0, c0 = time.perf_counter(), time.process_time()
+    end = w0 + seconds
+    while loop.wait() < end:
+        late.append(loop.lateness[(loop.ticks - 1) % len(loop.lateness)])
+        step()
+        loop.step_done()
+    w1, c1 = time.perf_counter(), time.process_time()
+    stats = {"cpu_pct": round(100.0 * (c1 - c0) / (w1 - w0), 2),
+             "cpu_us_per_tick": round(1e6 * (c1 - c0) / max(1, len(late)), 1), "ticks": len(late),
+             "overruns": loop.overruns, "skipped": loop.skipped}
+    return stats, np.asarray(late) * 1e9
+
+
+class Runs:
+    """The sequence numbers seen, as contiguous runs [first, last]."""
+
+    def __init__(self) -> None:
+        self.runs: list[list[int]] = []
+        self.out_of_order = 0
+
+    def add(self, seq: int) -> None:
+        if self.runs and seq <= self.runs[-1][1]:
+            self.out_of_order += 1
+        elif self.runs and seq == self.runs[-1][1] + 1:
+            self.runs[-1][1] = seq
+        else:
+            self.runs.append([seq, seq])
+
+
+def overlap(runs: list[list[int]], first: int, last: int) -> int:
+    """How many seqs of [first, last] the runs hold."""
+    return sum(max(0, min(b, last) - max(a, first) + 1) for a, b in runs)
+
+
+def gaps(runs: list[list[int]]) -> int:
+    """How many seqs are missing between the runs."""
+    return sum(b[0] - a[1] - 1 for a, b in zip(runs, runs[1:]))
+
+
+# ---------------------------------------------------------------------------------------------- worker roles
+class RecordingBus(Bus):
+    """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable
+    (just after Bus._apply stored them), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
+
+    def __init__(self, *args: Any, source: str, state: str, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.source, self.state = source, state
+        self.recording = False
+        self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus._send)
+        self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
+        self.sent_ns: list[int] = []  # frame header t_ns
+        self.frames_lost = self.state_skips = self.state_skipped = self.stale_gaps = 0
+        self._last_frame = self._last_state = self._last_arrival = 0
+
+    def _apply(self, peer: Peer, frame: codec.Frame, live: bool) -> None:
+        super()._apply(peer, frame, live)
+        if not (live and self.recording and peer.process == self.source):
+            return
+        now = time.time_ns()
+        self.lat_frame.append(now - frame.t_ns)
+        self.sent_ns.append(frame.t_ns)
+        if self._last_frame and frame.frame_seq > self._last_frame + 1:
+            self.frames_lost += frame.frame_seq - self._last_frame - 1
+        self._last_frame = frame.frame_seq
+        for name, seq, t_ns, _ in frame.entries:
+            if name == self.state:
+                self.lat_write.append(now - t_ns)
+                if self._last_state and seq > self._last_state + 1:
+                    self.state_skips += 1
+                    self.state_skipped += seq - self._last_state - 1
+                if self._last_arrival and now - self._last_arrival > STALE_NS:
+                    self.stale_gaps += 1
+                self._last_state, self._last_arrival = seq, now
+
+
+class RingDsim:
+    """Ring worker on the dsim bus: owns wI.state (12) and wI.stream (3), reads those of w(I+1)."""
+
+    def __init__(self, a: argparse.Namespace) -> None:
+        me, nb = f"w{a.index}", f"w{(a.index + 1) % a.n}"
+        self.names = (f"{me}.state", f"{me}.stream")
+        self.nb_state, self.nb_stream = f"{nb}.state", f"{nb}.stream"
+        self.bus = RecordingBus(a.session, me, zenoh_settings=peer_settings(a.router), source=nb,
+                                state=self.nb_state, inputs=[self.nb_state, self.nb_stream],
+                                outputs=[Var(self.names[0], shape=(12,)), Var(self.names[1], shape=(3,), kind="stream")])
+        self.state, self.stream = np.zeros(12), np.zeros(3)
+        self.runs = Runs()
+        self.seq = self.deferred = self.first = self.tx0 = 0
+
+    def open(self) -> None:
+        self.bus.open()
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def tick(self) -> bool:
+        self.state[0] = self.stream[0] = self.state[0] + 1.0
+        before = self.bus.tx_frames
+        self.seq = self.bus.write_many({self.names[0]: self.state, self.names[1]: self.stream})[1]
+        self.bus.end_step()
+        self.deferred += self.bus.tx_frames == before
+        self.bus.read(self.nb_state)
+        self.poll()
+        return bool(self.runs.runs)
+
+    def poll(self) -> None:
+        for s in self.bus.take(self.nb_stream):
+            self.runs.add(s.seq)
+
+    def begin(self) -> None:
+        self.bus.recording = True
+        self.first, self.deferred, self.tx0 = self.seq + 1, 0, self.bus.tx_frames
+
+    def end(self) -> None:
+        self.bus.recording = False
+
+    def results(self) -> tuple[dict[str, Any], Arrays]:
+        b = self.bus
+        return ({"sent": [self.first, self.seq], "runs": self.runs.runs, "out_of_order": self.runs.out_of_order,
+                 "tx_frames": b.tx_frames - self.tx0, "deferred": self.deferred, "frames_lost": b.frames_lost,
+                 "bus_rx_lost": b.rx.lost, "bus_rx_repairs": getattr(b.rx, "repairs", None),
+                 "rx_rejected": b.rx.rejected, "state_skips": b.state_skips,
+                 "state_skipped": b.state_skipped, "stale_gaps": b.stale_gaps},
+                {"lat": np.asarray(b.lat_frame), "lat_write": np.asarray(b.lat_write)})
+
+
+class RingZenoh:
+    """Baseline ring worker: plain zenoh put/subscribe (DATA_HIGH, DROP, like Bus) of the exact frame dsim would
+    send for the same two writes, packed each tick with the current t_ns, prefixed by HEAD (t_ns, seq)."""
+
+    def __init__(self, a: argparse.Namespace) -> None:
+        self.me, nb = f"w{a.index}", f"w{(a.index + 1) % a.n}"
+        self.key, self.nb_key = f"bench/{a.session}/{self.me}", f"bench/{a.session}/{nb}"
+        self.settings = peer_settings(a.router)
+        self.incarnation = time.time_ns()
+        self.state, self.stream = np.zeros(12), np.zeros(3)
+        self.runs = Runs()
+        self.lat: list[int] = []
+        self.recording = False
+        self.seq = self.first = 0
+
+    def open(self) -> None:
+        self.z = zenoh.open(zenoh_config(self.settings))
+        self.pub = self.z.declare_publisher(self.key, priority=zenoh.Priority.DATA_HIGH,
+                                            congestion_control=zenoh.CongestionControl.DROP)
+        self.sub = self.z.declare_subscriber(self.nb_key, self.on_sample)
+
+    def close(self) -> None:
+        self.z.close()
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        t_ns, seq = HEAD.unpack_from(sample.payload.to_bytes())
+        now = time.time_ns()
+        self.runs.add(seq)
+        if self.recording:
+            self.lat.append(now - t_ns)
+
+    def tick(self) -> bool:
+        self.seq += 1
+        self.state[0] = self.stream[0] = self.state[0] + 1.0
+        ws, wt = codec.wire(self.state), codec.wire(self.stream)
+        t = time.time_ns()
+        entries = [(f"{self.me}.state", self.seq, t, ws), (f"{self.me}.stream", self.seq, t, wt)]
+        self.pub.put(HEAD.pack(t, self.seq) + codec.encode_frame(self.me, self.incarnation, self.seq, t, 0, entries))
+        return bool(self.runs.runs)
+
+    def poll(self) -> None:
+        """Samples arrive on zenoh's callback thread: nothing to do here."""
+
+    def begin(self) -> None:
+        self.recording, self.first = True, self.seq + 1
+
+    def end(self) -> None:
+        self.recording = False
+
+    def results(self) -> tuple[dict[str, Any], Arrays]:
+        return ({"sent": [self.first, self.seq], "runs": self.runs.runs, "out_of_order": self.runs.out_of_order},
+                {"lat": np.asarray(self.lat)})
+
+
+def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
+    """Meet the ring, tick for --seconds from the common start (worker I offset by I/(N·rate)), drain, report."""
+    w = RingDsim(a) if a.worker == "ring-dsim" else RingZenoh(a)
+    tune()
+    w.open()
+    try:
+        t0 = start_after(sync, w.tick)
+        sleep_until(t0 + a.index / (a.n * a.rate))
+        w.begin()
+        stats, late = timed_loop(a.rate, a.seconds, w.tick)
+        w.end()
+        drain_end = time.monotonic() + DRAIN
+        while time.monotonic() < drain_end:
+            w.poll()
+            time.sleep(PRE_PERIOD)
+        data, arrays = w.results()
+        sync.result({**stats, **data}, late=late, **arrays)
+    finally:
+        w.close()
+    return 0
+
+
+def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
+    """50 float64 scalars, all changed every tick: --seconds/2 with 50 × write, then --seconds/2 with write_many."""
+    names = [f"s50w.x{k:02d}" for k in range(50)]
+    bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a.router), outputs=[Var(n) for n in names])
+    counter = itertools.count()
+
+    def each() -> None:
+        v = float(next(counter))
+        for j, n in enumerate(names):
+            bus.write(n, v + j)
+        bus.end_step()
+
+    def many() -> bool:
+        v = float(next(counter))
+        bus.write_many({n: v + j for j, n in enumerate(names)})
+        bus.end_step()
+        return True
+
+    tune()
+    bus.open()
+    try:
+        sleep_until(start_after(sync, many))
+        out = {}
+        for label, step in (("write", each), ("write_many", many)):
+            tx0 = bus.tx_frames
+            stats, late = timed_loop(a.rate, a.seconds / 2, step)
+            out[label] = {**stats, "tx_frames": bus.tx_frames - tx0, "lateness_us": dist_us(late)}
+        sync.result(out)
+    finally:
+        bus.close()
+    return 0
+
+
+def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
+    """Subscribed to s50w.*, doing nothing else: records when each frame became readable."""
+    bus = RecordingBus(a.session, "s50r", zenoh_settings=peer_settings(a.router), inputs=["s50w.*"],
+                       source="s50w", state="s50w.x00")
+    tune()
+    bus.open()
+    try:
+        t0 = start_after(sync, lambda: bus.rx.frames > 0)
+        sleep_until(t0)
+        bus.recording = True
+        w0, c0 = time.perf_counter(), time.process_time()
+        sleep_until(t0 + a.seconds)
+        cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
+        time.sleep(DRAIN)
+        bus.recording = False
+        sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame), "frames_lost": bus.frames_lost,
+                     "rx_rejected": bus.rx.rejected},
+                    lat=np.asarray(bus.lat_frame), sent=np.asarray(bus.sent_ns))
+    finally:
+        bus.close()
+    return 0
+
+
+class IdleSource(Process):
+    """A 10 Hz process whose step writes nothing (its one variable is written once, at setup)."""
+
+    rate = 10.0
+    outputs = (Var("idle10.x"),)
+
+    def setup(self) -> None:
+        self.write("idle10.x", 0.0)
+
+
+class IdleSink(Process):
+    """An event-driven process (rate None) whose one input, idle10.x, never changes."""
+
+    inputs = ("idle10.x",)
+
+
+def idle_worker(a: argparse.Namespace, sync: Sync) -> int:
+    """Process.serve() in the main thread; a thread measures the CPU % of the whole process, then stops it."""
+    cls, name = (IdleSource, "idle10") if a.worker == "idle-source" else (IdleSink, "idleev")
+    bus = Bus(a.session, name, zenoh_settings=peer_settings(a.router), outputs=cls.variables(name, {}),
+              inputs=cls.inputs)
+    proc = cls(name, bus)
+
+    def ready() -> bool:
+        return proc.state == "running" and (cls is IdleSource or bus.read("idle10.x") is not None)
+
+    def measure() -> None:
+        try:
+            sleep_until(start_after(sync, ready))
+            steps, rx, tx = proc.health(0.0)["steps"], bus.rx.frames, bus.tx_frames
+            w0, c0 = time.perf_counter(), time.process_time()
+            time.sleep(a.seconds)
+            cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
+            sync.result({"cpu_pct": round(cpu, 3), "steps": proc.health(0.0)["steps"] - steps,
+                         "rx_frames": bus.rx.frames - rx, "tx_frames": bus.tx_frames - tx})
+        except Exception:  # noqa: BLE001 - reported on stderr; the missing result fails the phase
+            traceback.print_exc()
+        finally:
+            proc.stop()
+
+    threading.Thread(target=measure, name="bench-measure", daemon=True).start()
+    return proc.serve()
+
+
+ROLES: dict[str, Callable[[argparse.Namespace, Sync], int]] = {
+    "ring-dsim": ring_worker, "ring-zenoh": ring_worker, "sync50-writer": sync50_writer,
+    "sync50-reader": sync50_reader, "idle-source": idle_worker, "idle-sink": idle_worker,
+}
+
+
+def worker_main(a: argparse.Namespace) -> int:
+    """Run one worker role; its exit code tells the parent whether its result can be trusted."""
+    signal.alarm(int(READY_TIMEOUT + 2 * a.seconds + EXIT_TIMEOUT + 30))  # last resort: the kernel ends us
+    try:
+        return ROLES[a.worker](a, Sync(Path(a.dir), f"{a.worker}-{a.index}"))
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the parent reports it
+        return 130
+    except Exception:  # noqa: BLE001 - the parent sees the exit code and the traceback on stderr
+        traceback.print_exc()
+        return 1
+
+
+# ---------------------------------------------------------------------------------------------- parent
+def progress(msg: str) -> None:
+    """A progress line on stderr (stdout holds only the report)."""
+    print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """Terminate the workers still running, then kill those that do not exit within 3 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_phase(label: str, roles: list[tuple[str, int]], common: list[str], window: float
+              ) -> tuple[float, list[tuple[dict[str, Any], Arrays]]]:
+    """Start the workers, wait until all are ready, write the start time, collect the results (roles order)."""
+    folder = Path(tempfile.mkdtemp(prefix=f"bench-{label}-"))
+    names = [f"{role}-{i}" for role, i in roles]
+    procs: list[subprocess.Popen] = []
+    try:
+        for role, i in roles:
+            procs.append(subprocess.Popen([sys.executable, __file__, "--worker", role, "--index", str(i),
+                                           "--dir", str(folder), *common], stdout=sys.stderr))
+        deadline = time.monotonic() + READY_TIMEOUT + 10.0
+        while not all((folder / f"ready-{n}").exists() for n in names):
+            if any(p.poll() is not None for p in procs):
+                raise RuntimeError(f"{label}: a worker exited before it was ready")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{label}: workers not ready within {READY_TIMEOUT + 10:.0f} s")
+            time.sleep(PRE_PERIOD)
+        t0 = time.time() + START_LEAD
+        (folder / "start.tmp").write_text(repr(t0))
+        (folder / "start.tmp").rename(folder / "start")
+        progress(f"{label}: {len(procs)} workers ready, measuring {window:g} s")
+        for p in procs:
+            p.wait(timeout=max(1.0, t0 + window + EXIT_TIMEOUT - time.time()))
+        failed = [n for n, p in zip(names, procs) if p.returncode != 0 or not (folder / f"{n}.json").exists()]
+        if failed:
+            raise RuntimeError(f"{label}: {', '.join(failed)} failed")
+        return t0, [(json.loads((folder / f"{n}.json").read_text()), dict(np.load(folder / f"{n}.npz")))
+                    for n in names]
+    finally:
+        stop_all(procs)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str, Any]:
+    """Aggregate ring phases (pooled): in each, worker I read the stream of worker (I+1) % N."""
+    sent = received = 0
+    for phase in phases:
+        for i, (d, _) in enumerate(phase):
+            first, last = phase[(i + 1) % len(phase)][0]["sent"]
+            sent += last - first + 1
+            received += overlap(d["runs"], first, last)
+    results = [x for phase in phases for x in phase]
+    cpus = [d["cpu_pct"] for d, _ in results]
+    per_tick = [d["cpu_us_per_tick"] for d, _ in results]
+    out: dict[str, Any] = {
+        "latency_us": dist_us(np.concatenate([a["lat"] for _, a in results])),
+        "tick_lateness_us": dist_us(np.concatenate([a["late"] for _, a in results])),
+        "cpu_pct": {"median": round(float(np.median(cpus)), 2), "max": round(max(cpus), 2)},
+        "cpu_us_per_tick": {"median": round(float(np.median(per_tick)), 1), "max": max(per_tick)},
+        "stream": {"sent": sent, "received": received, "lost": sent - received,
+                   "seq_gaps_whole_run": sum(gaps(d["runs"]) for d, _ in results),
+                   "out_of_order": sum(d["out_of_order"] for d, _ in results)},
+        "ticks": sum(d["ticks"] for d, _ in results), "overruns": sum(d["overruns"] for d, _ in results),
+        "skipped_ticks": sum(d["skipped"] for d, _ in results),
+        "per_worker": [{"cpu_pct": d["cpu_pct"], **{f"latency_{k}_us": v for k, v in dist_us(a["lat"]).items()
+                                                     if k in ("p50", "p99")},
+                        "lateness_p99_us": dist_us(a["late"])["p99"]} for d, a in results],
+    }
+    if "lat_write" in results[0][1]:
+        out["write_to_readable_latency_us"] = dist_us(np.concatenate([a["lat_write"] for _, a in results]))
+        for key in ("tx_frames", "deferred", "frames_lost", "bus_rx_lost", "bus_rx_repairs", "rx_rejected"):
+            values = [d[key] for d, _ in results]
+            out[key] = None if None in values else sum(values)
+        out["state"] = {k: sum(d[k] for d, _ in results) for k in ("state_skips", "state_skipped", "stale_gaps")}
+    return out
+
+
+def machine() -> dict[str, Any]:
+    """CPU count and model, load average, platform, versions of python, zenoh, numpy, msgpack."""
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
+    model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "")
+    return {"nproc": os.cpu_count(), "cpus_usable": len(os.sched_getaffinity(0)), "cpu": model,
+            "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "platform": platform.platform(),
+            "python": platform.python_version(),
+            **{pkg: importlib.metadata.version(pkg) for pkg in ("eclipse-zenoh", "numpy", "msgpack")}}
+
+
+NOTES = [
+    "All processes on 127.0.0.1: one zenoh router started by the bench; workers are zenoh peers connected to it "
+    "(listen tcp/127.0.0.1:0, multicast scouting off). Every worker applies what Process.serve() does before "
+    "running (1 ns timer slack, sys.setswitchinterval(1 ms)) and runs a dsim RateLoop (sleep only, no spin).",
+    "Phases run one after another: ring baseline, ring dsim, ring baseline again; baseline figures pool both "
+    "baseline runs (each is also given alone). Workers start together from a common wall-clock time, worker I "
+    "offset by I/(N*rate) so that the ticks are spread over the period.",
+    "Ring: worker I owns wI.state (float64 (12,), state) and wI.stream (float64 (3,), stream) and reads those of "
+    "worker (I+1)%N. Each tick: one bus.write_many of both, bus.end_step(), bus.read of the neighbour's state, "
+    "bus.take of its stream.",
+    "dsim latency = time.time_ns() just after Bus._apply stored the frame (subclass override, lock still held; "
+    "Bus.read does not take the lock, so the value is readable) minus the frame header t_ns set in Bus._send; "
+    "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
+    "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit.",
+    "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
+    "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
+    "latency = time.time_ns() in the subscriber callback after payload.to_bytes() and unpacking the prefix "
+    "(no frame decode).",
+    "Stream loss: seq runs of everything bus.take() returned over the worker's whole life (pre-phase, window, "
+    f"{DRAIN} s drain). stream.lost = samples of the writer's window never taken; seq_gaps_whole_run = gaps "
+    "between the runs. bus_rx_lost is Bus.rx.lost.",
+    "State: state is latest-value, so a skipped seq is not an error by itself. state_skips = received frames "
+    "whose state seq was more than previous+1 (state_skipped = seqs skipped); frames_lost = frame_seq gaps "
+    "(frames lost in transit); stale_gaps = arrivals more than 10 ms after the previous state arrival, i.e. a "
+    "reader's state went without any newer value for >10 ms. deferred = end_step calls that did not send at "
+    "once (tx_frames did not grow), so the flusher thread sent them later.",
+    "bus_rx_repairs is Bus.rx.repairs (None if this Bus has no such counter): stream gap repairs, each a meta "
+    "and a snapshot query to the owner during which that owner's live frames are held, not applied.",
+    "Tick lateness: RateLoop.lateness of every tick (read after each wait, so the 4096 ring buffer never wraps "
+    "unread). CPU %: time.process_time() delta / wall delta over the window, all threads of the process; "
+    "cpu_us_per_tick = that CPU time / ticks run, which stays meaningful when the machine is saturated (then "
+    "CPU % is capped by what the scheduler gives and ticks get skipped).",
+    "sync50: one writer process owning 50 float64 scalars (state), all changed every tick at --rate: "
+    "first --seconds/2 with 50 bus.write calls + end_step, then --seconds/2 with one bus.write_many of 50 + "
+    "end_step; one reader process subscribed to s50w.* that does nothing else; CPU % of each window.",
+    "idle: two dsim.runtime.Process subclasses run through Process.serve() (health thread included, it writes "
+    "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven "
+    "(rate None), whose input idle10.x never changes; CPU % of each whole process over the window.",
+]
+
+
+def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str, list]], s50: tuple[float, list],
+              idle: list, wall: float) -> dict[str, Any]:
+    """The report: every phase summarised, the issue's targets and whether they are met, and the notes."""
+    base_runs = [r for kind, r in ring if kind == "ring-zenoh"]
+    baseline = ring_summary(base_runs)
+    baseline["runs"] = [ring_summary([r])["latency_us"] for r in base_runs]
+    dsim = ring_summary([r for kind, r in ring if kind == "ring-dsim"])
+    ratio = (round(dsim["latency_us"]["p50"] / baseline["latency_us"]["p50"], 3)
+             if dsim["latency_us"]["p50"] and baseline["latency_us"]["p50"] else None)
+
+    t0, ((writer, _), (reader, arr)) = s50
+    split = (t0 + a.seconds / 2) * 1e9
+    sync50 = {label: {**writer[label],
+                      "reader_latency_us": dist_us(arr["lat"][(arr["sent"] < split) == (label == "write")])}
+              for label in ("write", "write_many")}
+    sync50["reader"] = reader
+    idle_out = {"idle10_10hz": idle[0][0], "idleev_event_driven": idle[1][0]}
+
+    targets = {"latency_p50_vs_baseline_max": 1.3, "latency_p99_us_max": 1000, "lost_stream_samples": 0,
+               "tick_lateness_p99_us_max": 300, "sync50_cpu_pct_max": 12, "idle_cpu_pct_max": 1}
+    passed = {
+        "latency_p50": ratio is not None and ratio <= targets["latency_p50_vs_baseline_max"],
+        "latency_p99": dsim["latency_us"]["p99"] is not None and dsim["latency_us"]["p99"] <= 1000,
+        "no_lost_stream": dsim["stream"]["lost"] == 0 and dsim["stream"]["seq_gaps_whole_run"] == 0
+        and dsim["bus_rx_lost"] == 0,
+        "tick_lateness_p99": dsim["tick_lateness_us"]["p99"] <= 300,
+        "sync50_cpu_write": sync50["write"]["cpu_pct"] <= 12,
+        "sync50_cpu_write_many": sync50["write_many"]["cpu_pct"] <= 12,
+        "idle_cpu": max(v["cpu_pct"] for v in idle_out.values()) <= 1,
+    }
+    passed["all"] = all(passed.values())
+    return {"machine": {**info, "loadavg_at_end": [round(x, 2) for x in os.getloadavg()]},
+            "config": {"n": a.n, "seconds": a.seconds, "rate_hz": a.rate, "wall_s": round(wall, 1),
+                       "order": [kind for kind, _ in ring] + ["sync50", "idle"]},
+            "ring": {"dsim": dsim, "baseline": baseline, "ratio_p50_dsim_over_baseline": ratio},
+            "sync50": sync50, "idle": idle_out, "targets": targets, "pass": passed, "notes": NOTES}
+
+
+def print_text(r: dict[str, Any]) -> None:
+    """A few lines of headline figures, without --json."""
+    d, b = r["ring"]["dsim"], r["ring"]["baseline"]
+    print(f"ring latency µs  dsim {d['latency_us']}\n                 zenoh {b['latency_us']}")
+    print(f"ratio p50 {r['ring']['ratio_p50_dsim_over_baseline']}  tick lateness µs {d['tick_lateness_us']}")
+    print(f"cpu % dsim {d['cpu_pct']} zenoh {b['cpu_pct']}  cpu µs/tick dsim {d['cpu_us_per_tick']} "
+          f"zenoh {b['cpu_us_per_tick']}  stream {d['stream']}")
+    print(f"sync50 cpu % write {r['sync50']['write']['cpu_pct']} write_many {r['sync50']['write_many']['cpu_pct']}  "
+          f"idle cpu % {[v['cpu_pct'] for v in r['idle'].values()]}")
+    print(f"pass {r['pass']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The parent (no --worker): router, phases, report; or one worker (--worker ROLE)."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ap.add_argument("--n", type=int, default=8, help="ring workers (>= 2)")
+    ap.add_argument("--seconds", type=float, default=5.0, help="measured seconds of each ring and sync50 phase")
+    ap.add_argument("--rate", type=float, default=1000.0, help="tick rate (Hz) of the ring and sync50 writers")
+    ap.add_argument("--worker", choices=sorted(ROLES), help=argparse.SUPPRESS)
+    ap.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
+    for hidden in ("--router", "--session", "--dir"):
+        ap.add_argument(hidden, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.worker:
+        return worker_main(a)
+    if a.n < 2 or a.seconds <= 0 or a.rate <= 0:
+        ap.error("--n must be >= 2, --seconds and --rate > 0")
+
+    start, info = time.monotonic(), machine()
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(zenoh_config({"mode": "router", "listen": [router_ep]}))
+    progress(f"router on {router_ep}")
+
+    def common(session: str, seconds: float) -> list[str]:
+        return ["--n", str(a.n), "--router", router_ep, "--session", f"b{os.getpid()}{session}",
+                "--seconds", repr(seconds), "--rate", repr(a.rate)]
+
+    try:
+        ring = []
+        for k, kind in enumerate(("ring-zenoh", "ring-dsim", "ring-zenoh")):
+            ring.append((kind, run_phase(f"{kind}{k}", [(kind, i) for i in range(a.n)], common(f"r{k}", a.seconds),
+                                         a.seconds + DRAIN)[1]))
+        s50 = run_phase("sync50", [("sync50-writer", 0), ("sync50-reader", 0)], common("s", a.seconds),
+                        a.seconds + DRAIN)
+        idle_s = max(2.0, a.seconds / 2)
+        idle = run_phase("idle", [("idle-source", 0), ("idle-sink", 0)], common("i", idle_s), idle_s)[1]
+    except KeyboardInterrupt:
+        progress("interrupted")
+        return 130
+    finally:
+        router.close()
+    result = summarise(a, info, ring, s50, idle, time.monotonic() - start)
+    if a.json:
+        print(json.dumps(result, indent=1))
+    else:
+        print_text(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
