@@ -184,8 +184,8 @@ class Bus:
                 self.z.declare_queryable(keys.setter(s, p), self._on_set_query),
             ]
         if self._wildcard():
-            self._decl += [self.z.declare_subscriber(f"dsim/{s}/frame/*", self._on_frame),
-                           self.z.declare_subscriber(f"dsim/{s}/blob/*", self._on_frame)]
+            self._decl += [self.z.declare_subscriber(f"dsim/{s}/frame/*", self._direct(self._on_frame)),
+                           self.z.declare_subscriber(f"dsim/{s}/blob/*", self._direct(self._on_frame))]
         self._threads = [threading.Thread(target=self._worker, name=f"dsim-discovery-{p}", daemon=True)]
         if not self.observer:
             self._threads.append(threading.Thread(target=self._flusher, name=f"dsim-flush-{p}", daemon=True))
@@ -375,6 +375,12 @@ class Bus:
             return dict(self._peers)
 
     # ------------------------------------------------------------------ receiving
+    @staticmethod
+    def _direct(callback: Any) -> zenoh.handlers.Callback:
+        """Run on zenoh's receiving thread itself, not handed to a Python thread per sample (zenoh-python's
+        default): one thread wake-up less per frame. Fine because frame handling is short and bounded."""
+        return zenoh.handlers.Callback(callback, indirect=False)
+
     def _wildcard(self) -> bool:
         return any(p in ("*", "**") for p in self.inputs)
 
@@ -559,8 +565,8 @@ class Bus:
             peer.syncing = interested
         if subscribe:
             s = self.session_name
-            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._on_frame),
-                           self.z.declare_subscriber(keys.blob(s, process), self._on_frame)]
+            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(self._on_frame)),
+                           self.z.declare_subscriber(keys.blob(s, process), self._direct(self._on_frame))]
         snapshots = []
         if interested:
             for ok, raw in self.query(keys.snapshot(self.session_name, process)):

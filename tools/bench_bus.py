@@ -171,20 +171,17 @@ class RecordingBus(Bus):
         self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus._send)
         self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
         self.sent_ns: list[int] = []  # frame header t_ns
-        self.frames_lost = self.state_skips = self.state_skipped = self.stale_gaps = 0
-        self._last_frame = self._last_state = self._last_arrival = 0
+        self.state_skips = self.state_skipped = self.stale_gaps = 0
+        self._last_state = self._last_arrival = 0
 
-    def _apply(self, peer: Peer, frame: codec.Frame, live: bool) -> None:
-        super()._apply(peer, frame, live)
-        if not (live and self.recording and peer.process == self.source):
-            return
+    def _apply(self, peer: Peer, incarnation: int, entries: list, frame_t_ns: int | None = None) -> None:
+        super()._apply(peer, incarnation, entries, frame_t_ns)
+        if frame_t_ns is None or not self.recording or peer.process != self.source:
+            return  # only live frames: merged catch-ups after a repair carry no transit time
         now = time.time_ns()
-        self.lat_frame.append(now - frame.t_ns)
-        self.sent_ns.append(frame.t_ns)
-        if self._last_frame and frame.frame_seq > self._last_frame + 1:
-            self.frames_lost += frame.frame_seq - self._last_frame - 1
-        self._last_frame = frame.frame_seq
-        for name, seq, t_ns, _ in frame.entries:
+        self.lat_frame.append(now - frame_t_ns)
+        self.sent_ns.append(frame_t_ns)
+        for name, seq, t_ns, _ in entries:
             if name == self.state:
                 self.lat_write.append(now - t_ns)
                 if self._last_state and seq > self._last_state + 1:
@@ -239,7 +236,7 @@ class RingDsim:
     def results(self) -> tuple[dict[str, Any], Arrays]:
         b = self.bus
         return ({"sent": [self.first, self.seq], "runs": self.runs.runs, "out_of_order": self.runs.out_of_order,
-                 "tx_frames": b.tx_frames - self.tx0, "deferred": self.deferred, "frames_lost": b.frames_lost,
+                 "tx_frames": b.tx_frames - self.tx0, "deferred": self.deferred,
                  "bus_rx_lost": b.rx.lost, "bus_rx_repairs": getattr(b.rx, "repairs", None),
                  "rx_rejected": b.rx.rejected, "state_skips": b.state_skips,
                  "state_skipped": b.state_skipped, "stale_gaps": b.stale_gaps},
@@ -370,7 +367,7 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
         cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
         time.sleep(DRAIN)
         bus.recording = False
-        sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame), "frames_lost": bus.frames_lost,
+        sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame),
                      "rx_rejected": bus.rx.rejected},
                     lat=np.asarray(bus.lat_frame), sent=np.asarray(bus.sent_ns))
     finally:
@@ -526,7 +523,7 @@ def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str,
     }
     if "lat_write" in results[0][1]:
         out["write_to_readable_latency_us"] = dist_us(np.concatenate([a["lat_write"] for _, a in results]))
-        for key in ("tx_frames", "deferred", "frames_lost", "bus_rx_lost", "bus_rx_repairs", "rx_rejected"):
+        for key in ("tx_frames", "deferred", "bus_rx_lost", "bus_rx_repairs", "rx_rejected"):
             values = [d[key] for d, _ in results]
             out[key] = None if None in values else sum(values)
         out["state"] = {k: sum(d[k] for d, _ in results) for k in ("state_skips", "state_skipped", "stale_gaps")}
@@ -566,12 +563,11 @@ NOTES = [
     f"{DRAIN} s drain). stream.lost = samples of the writer's window never taken; seq_gaps_whole_run = gaps "
     "between the runs. bus_rx_lost is Bus.rx.lost.",
     "State: state is latest-value, so a skipped seq is not an error by itself. state_skips = received frames "
-    "whose state seq was more than previous+1 (state_skipped = seqs skipped); frames_lost = frame_seq gaps "
-    "(frames lost in transit); stale_gaps = arrivals more than 10 ms after the previous state arrival, i.e. a "
+    "whose state seq was more than previous+1 (state_skipped = seqs skipped); stale_gaps = arrivals more than 10 ms after the previous state arrival, i.e. a "
     "reader's state went without any newer value for >10 ms. deferred = end_step calls that did not send at "
     "once (tx_frames did not grow), so the flusher thread sent them later.",
     "bus_rx_repairs is Bus.rx.repairs (None if this Bus has no such counter): stream gap repairs, each a meta "
-    "and a snapshot query to the owner during which that owner's live frames are held, not applied.",
+    "and a snapshot query to the owner during which its live frames are held, then merged with the snapshot in seq order.",
     "Tick lateness: RateLoop.lateness of every tick (read after each wait, so the 4096 ring buffer never wraps "
     "unread). CPU %: time.process_time() delta / wall delta over the window, all threads of the process; "
     "cpu_us_per_tick = that CPU time / ticks run, which stays meaningful when the machine is saturated (then "
