@@ -262,7 +262,8 @@ class RingZenoh:
         self.z = zenoh.open(zenoh_config(self.settings))
         self.pub = self.z.declare_publisher(self.key, priority=zenoh.Priority.DATA_HIGH,
                                             congestion_control=zenoh.CongestionControl.DROP)
-        self.sub = self.z.declare_subscriber(self.nb_key, self.on_sample)
+        # the same callback mode as dsim's frame subscribers (on zenoh's receiving thread), for a fair baseline
+        self.sub = self.z.declare_subscriber(self.nb_key, zenoh.handlers.Callback(self.on_sample, indirect=False))
 
     def close(self) -> None:
         self.z.close()
@@ -558,7 +559,7 @@ NOTES = [
     "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
     "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
     "latency = time.time_ns() in the subscriber callback after payload.to_bytes() and unpacking the prefix "
-    "(no frame decode).",
+    "(no frame decode); the callback runs on zenoh's receiving thread (indirect=False), as dsim's do.",
     "Stream loss: seq runs of everything bus.take() returned over the worker's whole life (pre-phase, window, "
     f"{DRAIN} s drain). stream.lost = samples of the writer's window never taken; seq_gaps_whole_run = gaps "
     "between the runs. bus_rx_lost is Bus.rx.lost.",
