@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,11 +30,24 @@ class Frame:
     entries: list[tuple[str, int, int, Any]]  # (name, seq, t_ns, value)
 
 
+_local = threading.local()
+
+
+def _packer(role: str) -> msgpack.Packer:
+    """A reusable Packer per thread and role: msgpack.packb builds a new one on every call, which costs µs.
+    Arrays met while packing a frame are packed by the "ext" one: a Packer is not reentrant."""
+    p = getattr(_local, role, None)
+    if p is None:
+        p = msgpack.Packer(default=_default, use_bin_type=True, autoreset=True)
+        setattr(_local, role, p)
+    return p
+
+
 def wire(arr: np.ndarray) -> msgpack.ExtType:
     """An array as ext type 1: msgpack [dtype str, shape, raw little-endian bytes]."""
     if arr.dtype.str not in _DTYPES:
         arr = np.asarray(arr, dtype=_wire_dtype(arr))
-    return msgpack.ExtType(ARRAY_EXT, msgpack.packb((arr.dtype.str, arr.shape, arr.tobytes())))
+    return msgpack.ExtType(ARRAY_EXT, _packer("ext").pack((arr.dtype.str, arr.shape, arr.tobytes())))
 
 
 def _default(obj: Any) -> Any:
@@ -71,7 +85,7 @@ def _ext_hook(code: int, data: bytes) -> Any:
 
 
 def pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, default=_default, use_bin_type=True)
+    return _packer("frame").pack(obj)
 
 
 def unpack(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Any:
