@@ -120,12 +120,14 @@ class Bus:
     def __init__(self, session: str, process: str, *, host: str = "localhost", zenoh_settings: dict | None = None,
                  outputs: Iterable[Var] = (), inputs: Iterable[str] = (), period: float = 1e-3,
                  meta: dict[str, Any] | None = None, observer: bool = False, queue_len: int = 100_000,
-                 max_frame_bytes: int = codec.MAX_FRAME_BYTES, history: int = 2000) -> None:
+                 max_frame_bytes: int = codec.MAX_FRAME_BYTES, history: int = 2000,
+                 poll: float | None = None) -> None:
         self.session_name = session
         self.process = process
         self.host = host
         self.period = float(period)
         self.observer = observer
+        self.poll = poll  # sample the owners' snapshots this often instead of subscribing (a light observer)
         self.outputs: dict[str, Var] = {}
         for spec in outputs:
             if spec.name in self.outputs:
@@ -183,12 +185,14 @@ class Bus:
                 self.z.declare_queryable(keys.snapshot(s, p), self._on_snapshot_query),
                 self.z.declare_queryable(keys.setter(s, p), self._on_set_query),
             ]
-        if self._wildcard():
+        if self._wildcard() and not self.poll:
             self._decl += [self.z.declare_subscriber(f"dsim/{s}/frame/*", self._direct(self._on_frame)),
                            self.z.declare_subscriber(f"dsim/{s}/blob/*", self._direct(self._on_frame))]
         self._threads = [threading.Thread(target=self._worker, name=f"dsim-discovery-{p}", daemon=True)]
         if not self.observer:
             self._threads.append(threading.Thread(target=self._flusher, name=f"dsim-flush-{p}", daemon=True))
+        if self.poll:
+            self._threads.append(threading.Thread(target=self._poller, name=f"dsim-poll-{p}", daemon=True))
         for t in self._threads:
             t.start()
         self._decl.append(self.z.liveliness().declare_subscriber(f"dsim/{s}/alive/**", self._on_alive, history=True))
@@ -511,6 +515,25 @@ class Bus:
             except Exception as exc:  # noqa: BLE001 - discovery is retried on the next token or frame
                 self._reject(f"discovery of {process} failed: {type(exc).__name__}: {exc}")
 
+    def _poller(self) -> None:
+        """For a polling observer: every `poll` s, the latest values of every owner in one query."""
+        while not self._closed.wait(self.poll):
+            try:
+                replies = self.query(f"dsim/{self.session_name}/snapshot/*?latest", timeout=self.poll)
+            except Exception as exc:  # noqa: BLE001 - a failed poll is retried at the next one
+                self._reject(f"poll failed: {type(exc).__name__}: {exc}")
+                continue
+            for ok, raw in replies:
+                try:
+                    frame = codec.decode_frame(raw, self.max_frame_bytes) if ok and isinstance(raw, bytes) else None
+                except FrameError as exc:
+                    self._reject(f"polled snapshot rejected: {exc}")
+                    continue
+                with self._lock:
+                    peer = self._peers.get(frame.process) if frame else None
+                    if peer is not None and peer.incarnation == frame.incarnation:
+                        self._apply(peer, frame.incarnation, frame.entries)
+
     def query(self, key: str, payload: Any = None, timeout: float = QUERY_TIMEOUT) -> list[tuple[bool, Any]]:
         """(ok, decoded payload or error text) for each reply to a query."""
         replies = []
@@ -560,9 +583,9 @@ class Bus:
             peer.specs, peer.meta = specs, meta
             peer.host = str(meta.get("host", peer.host))
             peer.incarnation = int(meta.get("incarnation", -1))
-            subscribe = interested and not peer.subscribed and not self._wildcard()
+            subscribe = interested and not peer.subscribed and not self._wildcard() and not self.poll
             peer.subscribed = peer.subscribed or interested
-            peer.syncing = interested
+            peer.syncing = interested and not self.poll
         if subscribe:
             s = self.session_name
             self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(self._on_frame)),
@@ -592,16 +615,19 @@ class Bus:
     def _on_meta_query(self, query: zenoh.Query) -> None:
         query.reply(keys.meta(self.session_name, self.process), codec.pack(self.describe()))
 
-    def snapshot_frame(self) -> bytes:
+    def snapshot_frame(self, history: bool = True) -> bytes:
+        """Every current value; with history, the recent samples of each stream, else its latest."""
         with self._lock:
             entries = [(n, s.seq, s.t_ns, s.value) for n, s in self._table.items()
-                       if n in self.outputs and n not in self._history]
-            for samples in self._history.values():
-                entries += samples
+                       if n in self.outputs and (n not in self._history or not history)]
+            if history:
+                for samples in self._history.values():
+                    entries += samples
         return codec.encode_frame(self.process, self.incarnation, self._frame_seq, time.time_ns(), FULL, entries)
 
     def _on_snapshot_query(self, query: zenoh.Query) -> None:
-        query.reply(keys.snapshot(self.session_name, self.process), codec.pack(self.snapshot_frame()))
+        history = "latest" not in query.parameters
+        query.reply(keys.snapshot(self.session_name, self.process), codec.pack(self.snapshot_frame(history)))
 
     def _on_set_query(self, query: zenoh.Query) -> None:
         try:

@@ -32,12 +32,12 @@ def _config(args: argparse.Namespace) -> tuple[Config, Host]:
     return cfg, cfg.host(args.host)
 
 
-def connect(args: argparse.Namespace, inputs: tuple[str, ...] = ()) -> Bus:
+def connect(args: argparse.Namespace, inputs: tuple[str, ...] = (), poll: float | None = None) -> Bus:
     """An observer on the session of the hosts file: no variables, no token, not listed by `dsim ls`."""
     cfg, host = _config(args)
     settings = cfg.client_settings(host, args.connect)
     bus = Bus(cfg.session, f"cli{os.getpid()}", host=host.name, zenoh_settings=settings, inputs=inputs,
-              observer=True)
+              observer=True, poll=poll)
     try:
         bus.open()
     except zenoh.ZError as exc:
@@ -273,7 +273,9 @@ def cmd_set(args: argparse.Namespace) -> int:
 def cmd_monitor(args: argparse.Namespace) -> int:
     from .monitor import run_monitor
 
-    bus = connect(args, inputs=("*",))
+    # the monitor samples snapshots 4 times a second rather than taking in every frame of the session:
+    # it must not load the machine that runs the experiment
+    bus = connect(args, inputs=("*",), poll=0.25)
     try:
         return run_monitor(bus, duration=args.duration)
     finally:

@@ -212,3 +212,18 @@ def test_a_burst_while_the_reader_discovers_the_writer_loses_nothing(make_bus):
     got = []
     wait_for(lambda: got.extend(reader.take("w.s")) or len(got) >= 3000, 10, what="3000 samples")
     assert [s.value for s in got] == list(range(1, 3001)) and reader.rx.lost == 0
+
+
+def test_a_polling_observer_samples_snapshots_instead_of_frames(make_bus):
+    w = make_bus("w", outputs=[Var("w.x"), Var("w.s", kind="stream")])
+    for i in range(1, 51):
+        w.write("w.s", float(i))
+        w.end_step()
+    w.write("w.x", 1.0)
+    w.end_step()
+    light = make_bus("light", inputs=["*"], observer=True, poll=0.05)
+    wait_for(lambda: (s := light.read("w.x")) is not None and s.value == 1.0, 5, what="first poll")
+    w.write("w.x", 2.0)
+    w.end_step()
+    wait_for(lambda: light.read("w.x").value == 2.0, 5, what="a later poll")
+    assert light.read("w.s").seq == 50 and light.rx.frames == 0  # sampled, never subscribed to the frames
