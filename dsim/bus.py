@@ -1,15 +1,16 @@
 """The shared-variable bus of one process: local table, sync engine, discovery, set/meta/snapshot.
 
 Writes go to the local table at once and are marked for the next frame. `end_step()` sends one
-frame with every change since the last one, right away if the last frame left at least one sync
-period ago, else from the flusher thread when the period is up. Receivers decode on zenoh's
-callback thread (bounded work: decode, validate, store) and never block readers; discovery
-queries run on a worker thread, never on the callback thread.
+frame with every change since the last one, right away while the rate budget (a token bucket of
+about one frame per sync period) allows, else from the flusher thread as soon as it does.
+Receivers decode on zenoh's receiving thread (bounded work: decode, validate, store) and never
+block readers; discovery, snapshot and repair queries run on a worker thread.
 """
 
 from __future__ import annotations
 
 import fnmatch
+import json
 import logging
 import os
 import queue
@@ -64,8 +65,6 @@ class Peer:
 
 def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
     """A zenoh.Config from dsim's settings: mode, connect, listen, multicast, extra (json5 paths)."""
-    import json
-
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(settings.get("mode", "peer")))
     if settings.get("connect"):
@@ -109,7 +108,7 @@ def _merge(frames: list[codec.Frame]) -> list:
         for e in f.entries:
             samples.setdefault(e[0], {})[e[1]] = e
     out = []
-    for name, by_seq in samples.items():
+    for by_seq in samples.values():
         out += [by_seq[k] for k in sorted(by_seq)]
     return out
 
