@@ -118,12 +118,15 @@ def plain(value: Any) -> Any:
 
 # ---------------------------------------------------------------- verbs
 def cmd_up(args: argparse.Namespace) -> int:
-    from .launcher import Launcher
+    from .launcher import LaunchError, Launcher
 
     cfg, host = _config(args)
     if not host.processes:
         raise CliError(f"host {host.name} in {cfg.path} has no processes")
-    return Launcher(cfg, host).run()
+    try:
+        return Launcher(cfg, host).run()
+    except LaunchError as exc:
+        raise CliError(str(exc)) from None
 
 
 def cmd_ls(args: argparse.Namespace) -> int:

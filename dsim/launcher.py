@@ -19,6 +19,10 @@ from .config import Config, Host, ProcessConf
 STOP_GRACE_S = 5.0
 
 
+class LaunchError(RuntimeError):
+    """The session could not be started; the message says why."""
+
+
 @dataclass
 class Child:
     conf: ProcessConf
@@ -72,7 +76,11 @@ class Launcher:
         """Run until Ctrl-C, SIGTERM, the job process ending, or every process having given up."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self._stop.set())
-        self.router = zenoh.open(zenoh_config(self.cfg.router_settings(self.host)))
+        try:
+            self.router = zenoh.open(zenoh_config(self.cfg.router_settings(self.host)))
+        except zenoh.ZError as exc:
+            raise LaunchError(f"cannot start the router of host {self.host.name} on {self.host.router} "
+                              f"(is another `dsim up` running there?): {str(exc).split(' at /')[0]}") from None
         self.say("dsim", f"session {self.cfg.session}, host {self.host.name}, router {self.host.router}, "
                          f"{len(self.children)} processes")
         for child in self.children.values():

@@ -69,11 +69,13 @@ def make_bus(router, session_name):
         b.close()
 
 
-def write_hosts(path: Path, processes: str, session: str = "test", port: int | None = None) -> Path:
+def write_hosts(path: Path, processes: str, session: str = "test", port: int | None = None,
+                mode: str = "peer") -> Path:
     """A hosts.yaml with one host `localhost` whose router is on a free port; `processes` is YAML text."""
     port = port or free_port()
     path.write_text(textwrap.dedent(f"""\
         session: {session}
+        zenoh: {{mode: {mode}}}
         hosts:
           localhost:
             address: 127.0.0.1
@@ -123,8 +125,8 @@ def up(tmp_path):
     """up(processes_yaml, session=...) -> a running `dsim up`; stopped afterwards."""
     running = []
 
-    def start(processes: str, session: str = "test") -> Up:
-        u = Up(write_hosts(tmp_path / "hosts.yaml", processes, session))
+    def start(processes: str, session: str = "test", mode: str = "peer") -> Up:
+        u = Up(write_hosts(tmp_path / "hosts.yaml", processes, session, mode=mode))
         running.append(u)
         return u
 

@@ -6,8 +6,12 @@ import json
 import os
 import re
 import signal
+import subprocess
+import sys
 
-from tests.conftest import wait_for
+import pytest
+
+from tests.conftest import ROOT, wait_for
 
 TUNNEL = """\
 tunnel:
@@ -46,7 +50,8 @@ def test_a_process_that_keeps_crashing_is_given_up(up):
     assert u.proc.returncode == 1 and "no process left running" in u.output()
 
 
-def test_the_job_ending_stops_the_session(up):
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_the_job_ending_stops_the_session(up, mode):
     u = up("""\
         wave:
           module: processes.demo.wave
@@ -54,7 +59,7 @@ def test_the_job_ending_stops_the_session(up):
           module: processes.demo.meter
           job: true
           params: {seconds: 1.0}
-        """)
+        """, mode=mode)
     wait_for(lambda: u.proc.poll() is not None, 20, what="session end")
     out = u.output()
     assert u.proc.returncode == 0, out
@@ -72,3 +77,12 @@ def test_sigint_stops_every_process(up):
     assert "stopped tunnel" in u.output()
     wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
              5, what="tunnel gone")
+
+
+def test_a_second_launcher_on_the_same_router_port_is_refused(up):
+    u = up(TUNNEL)
+    u.wait_alive(["tunnel"])
+    r = subprocess.run([sys.executable, "-m", "dsim.cli", "up", str(u.hosts)], capture_output=True, text=True,
+                       timeout=20, cwd=ROOT)
+    assert r.returncode == 1 and "cannot start the router of host localhost" in r.stderr, r.stderr
+    assert "another `dsim up`" in r.stderr
