@@ -181,7 +181,3 @@ class Var:
     def _error(self, value: Any, rule: str) -> VarError:
         return VarError(f"{self.name} = {_show(value)} refused: {rule}")
 
-
-def to_plain(value: Any) -> Any:
-    """Canonical value -> JSON-friendly python (lists for arrays, base64-free text for bytes is the caller's job)."""
-    return value.tolist() if isinstance(value, np.ndarray) else value
