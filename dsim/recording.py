@@ -18,7 +18,6 @@ such a file linearly, as its summary section is missing.
 
 from __future__ import annotations
 
-import fnmatch
 import io
 import json
 import logging
@@ -119,16 +118,13 @@ class _Recorder:
                                           "start_ns": str(time.time_ns())})
         self.channels: dict[str, tuple[Var, int]] = {}  # name -> (spec, channel id) of its current channel
         self.last: dict[str, tuple[int, int]] = {}  # name -> (incarnation, seq) of the last sample written
-        self.wanted: dict[str, bool] = {}
         self.count = 0
         self.unflushed = False
         self.flushed_at = time.monotonic()
 
     def poll(self) -> None:
-        """Write every sample of a wanted variable that is newer than the last one written."""
+        """Write every sample newer than the last one written (the bus holds only the patterns' variables)."""
         for name in self.bus.names():
-            if not self._wants(name):
-                continue
             spec = self.bus.spec(name)
             if spec is None:
                 continue  # its owner is not known (any more): its stream samples wait in the bus
@@ -149,12 +145,6 @@ class _Recorder:
     def close(self) -> None:
         self.writer.finish()
         self.file.close()
-
-    def _wants(self, name: str) -> bool:
-        wanted = self.wanted.get(name)
-        if wanted is None:
-            wanted = self.wanted[name] = any(p == name or fnmatch.fnmatchcase(name, p) for p in self.bus.inputs)
-        return wanted
 
     def _channel(self, name: str, spec: Var) -> int:
         """The channel of `name`; a new one when its spec changed (its owner restarted with another spec)."""
