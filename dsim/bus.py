@@ -154,7 +154,7 @@ class Bus:
         self._history = {n: deque(maxlen=history) for n, v in self.outputs.items() if v.kind == "stream"}
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
-        self._waiting = 0  # threads blocked in wait(): writes notify only when someone listens
+        self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
         self._generation = 0  # bumped on every received change, for wait_change()
         self._budget, self._budget_t = BURST, 0.0  # token bucket of the sync rate limit
         self._flush_at: float | None = None
@@ -317,9 +317,12 @@ class Bus:
     # ------------------------------------------------------------------ reading
     def read(self, name: str) -> Sample | None:
         """The latest value of a variable (None before the first one arrives). Never blocks."""
+        self._check_readable(name)
+        return self._table.get(name)
+
+    def _check_readable(self, name: str) -> None:
         if name not in self.outputs and not self._wants(name):
             raise VarError(f"{name} is neither an output nor an input of {self.process}")
-        return self._table.get(name)
 
     def value(self, name: str, default: Any = None) -> Any:
         sample = self.read(name)
@@ -337,8 +340,7 @@ class Bus:
 
     def wait(self, name: str, newer_than: int | None = None, timeout: float | None = None) -> Sample | None:
         """Block until `name` has a sample with seq > newer_than (default: newer than now); None on timeout."""
-        if name not in self.outputs and not self._wants(name):
-            raise VarError(f"{name} is neither an output nor an input of {self.process}")
+        self._check_readable(name)
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._changed:
             first = self._table.get(name)
@@ -361,7 +363,11 @@ class Bus:
         """Block until a value arrives from another process; False on timeout."""
         with self._changed:
             start = self._generation
-            return self._changed.wait_for(lambda: self._generation != start or self._closed.is_set(), timeout)
+            self._waiting += 1
+            try:
+                return self._changed.wait_for(lambda: self._generation != start or self._closed.is_set(), timeout)
+            finally:
+                self._waiting -= 1
 
     def names(self) -> list[str]:
         with self._lock:
@@ -489,7 +495,8 @@ class Bus:
             self.rx.latency(now - frame_t_ns)
         if changed:
             self._generation += 1
-            self._changed.notify_all()
+            if self._waiting:
+                self._changed.notify_all()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         process = keys.last(sample.key_expr)
@@ -518,20 +525,26 @@ class Bus:
         """For a polling observer: every `poll` s, the latest values of every owner in one query."""
         while not self._closed.wait(self.poll):
             try:
-                replies = self.query(f"dsim/{self.session_name}/snapshot/*?latest", timeout=self.poll)
+                frames = self.snapshots(f"dsim/{self.session_name}/snapshot/*?latest", timeout=self.poll)
             except Exception as exc:  # noqa: BLE001 - a failed poll is retried at the next one
                 self._reject(f"poll failed: {type(exc).__name__}: {exc}")
                 continue
-            for ok, raw in replies:
-                try:
-                    frame = codec.decode_frame(raw, self.max_frame_bytes) if ok and isinstance(raw, bytes) else None
-                except FrameError as exc:
-                    self._reject(f"polled snapshot rejected: {exc}")
-                    continue
-                with self._lock:
-                    peer = self._peers.get(frame.process) if frame else None
+            with self._lock:
+                for frame in frames:
+                    peer = self._peers.get(frame.process)
                     if peer is not None and peer.incarnation == frame.incarnation:
                         self._apply(peer, frame.incarnation, frame.entries)
+
+    def snapshots(self, key: str, timeout: float = QUERY_TIMEOUT) -> list[codec.Frame]:
+        """The decoded snapshot frames that answer a query on `key` (undecodable ones are reported)."""
+        frames = []
+        for ok, raw in self.query(key, timeout=timeout):
+            if ok and isinstance(raw, bytes):
+                try:
+                    frames.append(codec.decode_frame(raw, self.max_frame_bytes))
+                except FrameError as exc:
+                    self._reject(f"snapshot on {key} rejected: {exc}")
+        return frames
 
     def query(self, key: str, payload: Any = None, timeout: float = QUERY_TIMEOUT) -> list[tuple[bool, Any]]:
         """(ok, decoded payload or error text) for each reply to a query."""
@@ -589,21 +602,14 @@ class Bus:
             s = self.session_name
             self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(self._on_frame)),
                            self.z.declare_subscriber(keys.blob(s, process), self._direct(self._on_frame))]
-        snapshots = []
-        if interested:
-            for ok, raw in self.query(keys.snapshot(self.session_name, process)):
-                if ok and isinstance(raw, bytes):
-                    try:
-                        snapshots.append(codec.decode_frame(raw, self.max_frame_bytes))
-                    except FrameError as exc:
-                        self._reject(f"snapshot of {process} rejected: {exc}")
+        snapshots = self.snapshots(keys.snapshot(self.session_name, process)) if interested else []
         with self._lock:
             peer.syncing = False
             held, peer.pending = list(peer.pending), deque(maxlen=PENDING_FRAMES)
             current = [f for f in snapshots + held if f.incarnation == peer.incarnation]
             peer.pending.extend(f for f in held if f.incarnation != peer.incarnation)
             self._apply(peer, peer.incarnation, _merge(current))
-            self.rx.frames += sum(f in held for f in current)
+            self.rx.frames += sum(f.incarnation == peer.incarnation for f in held)
 
     # ------------------------------------------------------------------ queryables (zenoh threads: quick work only)
     def describe(self) -> dict[str, Any]:
@@ -643,8 +649,8 @@ class Bus:
                 value = np.asarray(value)
             seq = self.write(name, value)
             self.flush()
-            query.reply(keys.setter(self.session_name, self.process), codec.pack({"ok": True, "var": name, "seq": seq,
-                                                    "value": self._table[name].value}))
+            answer = {"ok": True, "var": name, "seq": seq, "value": self._table[name].value}
+            query.reply(keys.setter(self.session_name, self.process), codec.pack(answer))
         except (VarError, FrameError) as exc:
             query.reply_err(str(exc))
         except Exception as exc:  # noqa: BLE001 - a bad request must not kill the owner

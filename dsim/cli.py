@@ -15,7 +15,6 @@ import zenoh
 
 from . import __version__, keys
 from .bus import Bus, Sample
-from .codec import FrameError, decode_frame
 from .config import Config, ConfigError, Host, load
 from .spec import Var
 
@@ -80,13 +79,8 @@ def find_var(bus: Bus, name: str) -> tuple[Var, dict[str, Any]]:
 
 
 def snapshot(bus: Bus, process: str) -> dict[str, Sample]:
-    for ok, raw in bus.query(keys.snapshot(bus.session_name, process), timeout=DISCOVERY_S):
-        if ok and isinstance(raw, bytes):
-            try:
-                frame = decode_frame(raw)
-            except FrameError:
-                continue
-            return {name: Sample(v, t_ns, seq, frame.incarnation) for name, seq, t_ns, v in frame.entries}
+    for frame in bus.snapshots(keys.snapshot(bus.session_name, process), timeout=DISCOVERY_S):
+        return {name: Sample(v, t_ns, seq, frame.incarnation) for name, seq, t_ns, v in frame.entries}
     return {}
 
 
