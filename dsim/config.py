@@ -191,6 +191,10 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
         else:
             conf.restart_max, conf.restart_backoff_s = mx, float(backoff)
     conf.params = _check_params(where, cls, raw.get("params"), errors)
+    try:
+        cls.check_truth()
+    except ValueError as exc:
+        errors.append(f"{where}.module: {exc}")
     return conf
 
 
@@ -280,7 +284,7 @@ def load(path: str | os.PathLike) -> Config:
             if conf is None:
                 continue
             host.processes[pname] = conf
-            for var in conf.cls.variables(pname, {**conf.cls.params, **conf.params}):
+            for var in conf.cls.variables(pname, {**conf.cls.params, **conf.params}, conf.driver):
                 if var.name in owners:
                     errors.append(f"{pwhere}: variable {var.name} has two owners ({owners[var.name]} and {pname})")
                 else:

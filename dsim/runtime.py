@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import logging
 import signal
@@ -19,6 +20,7 @@ from .spec import Var
 
 log = logging.getLogger("dsim.runtime")
 HEALTH_PERIOD = 0.5
+TRUTH = "truth."  # the simulation's ground truth: only sim drivers touch it
 
 
 def health_var(process: str) -> Var:
@@ -36,6 +38,10 @@ class Process:
     rate: ClassVar[float | None] = None
     outputs: ClassVar[tuple[Var, ...]] = ()
     inputs: ClassVar[tuple[str, ...]] = ()
+    # What only the `sim` driver (the physical twin) writes and reads: the simulation's ground truth
+    # (`truth.*`). No other driver sees them, and no variable outside these may be named truth.*.
+    sim_outputs: ClassVar[tuple[Var, ...]] = ()
+    sim_inputs: ClassVar[tuple[str, ...]] = ()
     params: ClassVar[dict[str, Any]] = {}
     drivers: ClassVar[tuple[str, ...]] = ("sim",)
 
@@ -56,9 +62,24 @@ class Process:
 
     # --- declared interface
     @classmethod
-    def variables(cls, name: str, params: dict[str, Any]) -> list[Var]:
-        """Every variable this process owns, its health included."""
-        return [*cls.outputs, health_var(name)]
+    def variables(cls, name: str, params: dict[str, Any], driver: str = "sim") -> list[Var]:
+        """Every variable this process owns with `driver`, its health included."""
+        return [*cls.outputs, *(cls.sim_outputs if driver == "sim" else ()), health_var(name)]
+
+    @classmethod
+    def input_patterns(cls, driver: str = "sim") -> tuple[str, ...]:
+        """What this process subscribes to with `driver`."""
+        return (*cls.inputs, *(cls.sim_inputs if driver == "sim" else ()))
+
+    @classmethod
+    def check_truth(cls) -> None:
+        """Raise ValueError if ground truth (`truth.*`) leaks outside the sim driver's declarations."""
+        leaks = [v.name for v in cls.outputs if v.name.startswith(TRUTH)]
+        leaks += [p for p in cls.inputs if p.startswith(TRUTH) or fnmatch.fnmatchcase(TRUTH + "x", p)]
+        leaks += [v.name for v in cls.sim_outputs if not v.name.startswith(TRUTH)]
+        if leaks:
+            raise ValueError(f"{cls.__name__}: {', '.join(leaks)}: truth.* belongs in sim_outputs/sim_inputs "
+                             "only, and sim_outputs hold only truth.*")
 
     @classmethod
     def check_params(cls, params: dict[str, Any]) -> None:

@@ -107,3 +107,35 @@ def test_the_host_matching_this_machine_is_the_default(tmp_path):
     assert cfg.this_host() == "vision"
     cfg = load(hosts(tmp_path, "session: s\nhosts: {rig: {}, localhost: {}}\n"))
     assert cfg.this_host() == "localhost"
+
+
+def test_truth_outside_the_sim_driver_is_refused(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    from dsim import Process, Var
+
+    class Leaky(Process):
+        inputs = ("truth.z",)
+        outputs = (Var("leaky.x"),)
+
+    mod = types.ModuleType("leaky_mod")
+    mod.PROCESS = Leaky
+    monkeypatch.setitem(sys.modules, "leaky_mod", mod)
+    with pytest.raises(ConfigError, match=r"truth.z: truth.\* belongs in sim_outputs/sim_inputs"):
+        load(hosts(tmp_path, BASE.format(body="leaky: {module: leaky_mod}")))
+
+
+def test_sim_variables_only_with_the_sim_driver():
+    from dsim import Process, Var
+
+    class Twin(Process):
+        drivers = ("sim", "real")
+        outputs = (Var("twin.x"),)
+        sim_outputs = (Var("truth.y"),)
+        sim_inputs = ("truth.z",)
+
+    assert [v.name for v in Twin.variables("twin", {}, "sim")] == ["twin.x", "truth.y", "twin.health"]
+    assert [v.name for v in Twin.variables("twin", {}, "real")] == ["twin.x", "twin.health"]
+    assert Twin.input_patterns("real") == ()
+    Twin.check_truth()
