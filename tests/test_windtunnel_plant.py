@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +118,7 @@ def test_camber_adds_lift_and_rho_scales_forces(plant):
     ({"stations": 5}, "stations = 5 must be an integer in 12..400"),
 ])
 def test_bad_plant_parameters_are_named(kw, words):
-    with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(".", r"\.")):
+    with pytest.raises(ValueError, match=re.escape(words)):
         Plant(**kw)
 
 

@@ -1,0 +1,89 @@
+"""The wind tunnel twin: the plant at the true shape and angle, with a settling lag and unsteadiness.
+
+Reads the servos' and the turntable's truth (`truth.z`, `truth.alpha`) and the free stream; writes the
+true coefficients and forces (`truth.CL`, `truth.CD`, `truth.lift`, `truth.drag`, `truth.moment`) that
+the balance twin measures. Simulation only: every variable it touches is ground truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from dsim import Process, Var
+
+from .plant import DEFAULT_PRESET, Plant, PlantParams
+
+_PLANT = {f.name: f.default for f in dataclasses.fields(PlantParams)
+          if f.name not in ("table", "dCD0", "dk", "calib_V", "calib_rho")}
+
+
+class WindTunnel(Process):
+    rate = 100.0
+    drivers = ("sim",)
+    params = {
+        **{k: (float(v) if isinstance(v, float) else v) for k, v in _PLANT.items()},
+        "preset": DEFAULT_PRESET,
+        "tau_s": 0.3,  # flow settling after a change of shape or angle (first order)
+        "unsteady": 0.004,  # std of the relative fluctuation of CL and CD
+        "unsteady_tau_s": 0.2,
+        "balance_axis": 0.25,  # the balance's moment axis, fraction of the chord from the leading edge
+        "seed": 2,
+    }
+    inputs = ("tunnel.V", "tunnel.rho")
+    sim_inputs = ("truth.z", "truth.alpha")
+    sim_outputs = (
+        Var("truth.CL", description="true lift coefficient (half-wing area)"),
+        Var("truth.CD", description="true drag coefficient"),
+        Var("truth.lift", unit="N", description="true lift, wind axes"),
+        Var("truth.drag", unit="N", description="true drag, wind axes"),
+        Var("truth.moment", unit="N m", description="true pitching moment about the balance axis, nose up"),
+    )
+
+    @classmethod
+    def plant_params(cls, p) -> PlantParams:
+        return PlantParams(**{k: p[k] for k in _PLANT})
+
+    @classmethod
+    def check_params(cls, p):
+        cls.plant_params(p).check()
+        for key in ("tau_s", "unsteady", "unsteady_tau_s"):
+            if p[key] < 0:
+                raise ValueError(f"{key} = {p[key]} must be >= 0")
+        if not 0.0 <= p["balance_axis"] <= 1.0:
+            raise ValueError(f"balance_axis = {p['balance_axis']} must be in 0..1 (fraction of the chord)")
+
+    def setup(self):
+        self.plant = Plant(self.plant_params(self.p))
+        self.rng = np.random.default_rng(self.p["seed"])
+        self.coef = None  # lagged [CL, CD, Cm]
+        self.gust = np.zeros(2)
+        self._key = None
+        self._target = None
+
+    def step(self):
+        dt = 1.0 / self.rate_hz
+        z = self.value("truth.z")
+        alpha = self.value("truth.alpha")
+        V, rho = self.value("tunnel.V"), self.value("tunnel.rho")
+        if z is None or alpha is None or V is None or rho is None:
+            return  # waiting for the servos, the table and the tunnel
+        key = (np.round(z, 4).tobytes(), round(alpha, 5), round(V, 4), round(rho, 5))
+        if key != self._key:
+            r = self.plant.evaluate(alpha, z, V, rho)
+            self._key, self._target = key, np.array([r.CL, r.CD, r.Cm])
+        lag = 1.0 - np.exp(-dt / self.p["tau_s"]) if self.p["tau_s"] > 0 else 1.0
+        self.coef = self._target.copy() if self.coef is None else self.coef + lag * (self._target - self.coef)
+        a = np.exp(-dt / self.p["unsteady_tau_s"]) if self.p["unsteady_tau_s"] > 0 else 0.0
+        self.gust = a * self.gust + np.sqrt(1 - a * a) * self.rng.standard_normal(2)
+        CL, CD = self.coef[:2] * (1.0 + self.p["unsteady"] * self.gust)
+        qS = 0.5 * rho * V * V * self.plant.ll.area
+        lift, drag = CL * qS, CD * qS
+        normal = lift * np.cos(np.radians(alpha)) + drag * np.sin(np.radians(alpha))
+        moment = self.coef[2] * qS * self.plant.c_mean + normal * (self.p["balance_axis"] - 0.25) * self.plant.c_mean
+        self.write("truth.CL", CL)
+        self.write("truth.CD", CD)
+        self.write("truth.lift", lift)
+        self.write("truth.drag", drag)
+        self.write("truth.moment", moment)
