@@ -42,6 +42,12 @@ class Process:
     # (`truth.*`). No other driver sees them, and no variable outside these may be named truth.*.
     sim_outputs: ClassVar[tuple[Var, ...]] = ()
     sim_inputs: ClassVar[tuple[str, ...]] = ()
+    sim_params: ClassVar[tuple[str, ...]] = ()  # hidden truths (e.g. a misalignment): never in the meta
+
+    @classmethod
+    def public_params(cls, params: dict[str, Any]) -> dict[str, Any]:
+        """The parameters the meta queryable shows: all but the sim's hidden truths."""
+        return {k: v for k, v in params.items() if k not in cls.sim_params}
     params: ClassVar[dict[str, Any]] = {}
     drivers: ClassVar[tuple[str, ...]] = ("sim",)
 

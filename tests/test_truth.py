@@ -33,6 +33,9 @@ def test_no_driver_but_sim_declares_truth(module):
     if cls is None:
         pytest.skip(f"{module} is not a process")
     cls.check_truth()
+    hidden = [k for k in cls.params if "true" in k.split("_")]
+    assert set(hidden) <= set(cls.sim_params), f"{module}: {hidden} are truths: list them in sim_params"
+    assert not set(cls.sim_params) & set(cls.public_params(cls.params))
     for driver in cls.drivers:
         if driver == "sim":
             continue

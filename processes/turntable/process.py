@@ -1,0 +1,82 @@
+"""The turntable process (DESIGN §3, paper §V-A): a PID steers the table to `opt.psi_ref` at 200 Hz.
+
+psi_ref is clamped to the table's range and rate limited before the PID; the device is picked by
+`driver` (a module of this package with a `Device(params, write)` class: `command(u)`, `step(dt) -> psi`).
+The table angle psi is all the rig knows: the misalignment eps (alpha = psi + eps) lives in the sim driver.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+
+from dsim import Process, Var
+
+from .pid import PID
+from .table import Reference
+
+
+class Turntable(Process):
+    rate = 200.0  # paper §V-A: the turntable interface runs at 200 Hz
+    drivers = ("sim",)
+    inputs = ("opt.psi_ref",)
+    params = {
+        "psi_min_deg": -20.0, "psi_max_deg": 20.0,  # covers the baseline sweep -18..10° (paper Table I)
+        "psi_rate_max_dps": 10.0,  # reference slew: a 2° sweep step in 0.2 s, smooth for the balance
+        # Gains: closed-loop poles at a triple -15 rad/s for the default plant (psi'' = K·u - a·psi',
+        # K = 1432 deg/s², a = 10 /s): kp = 3w²/K, ki = w³/K, kd = (3w - a)/K. beta = 0 (I-PD): no
+        # overshoot from the reference, settled to one encoder count ~0.6 s after the ramp ends.
+        "kp": 0.47, "ki": 2.36, "kd": 0.0244, "beta": 0.0, "tf_s": 0.005,
+        # plant, at the table: table + balance + wing inertia, gearbox and bearing friction, motor torque
+        "inertia_kgm2": 2.0, "friction_Nms": 20.0, "torque_max_Nm": 50.0,
+        "encoder_count_deg": 0.001,  # an MSR-40 class modular angle encoder, interpolated
+        "eps_true_deg": 1.6,  # hidden misalignment alpha - psi (paper §VI-C); sim driver only
+        "psi0_deg": 0.0,  # table angle at power-up
+    }
+    outputs = (
+        Var("table.psi", unit="deg", description="table angle, encoder reading"),
+        Var("table.rate", unit="deg/s", description="table rate, filtered difference of the encoder"),
+        Var("table.cmd", limits=(-1.0, 1.0), description="motor command, a fraction of the torque limit"),
+    )
+    sim_outputs = (Var("truth.alpha", unit="deg", description="true angle of attack = psi + eps_true"),)
+    sim_params = ("eps_true_deg",)  # what Algorithm 2 must estimate: not shown by `dsim ls`
+
+    @classmethod
+    def check_params(cls, p):
+        for key in ("psi_rate_max_dps", "inertia_kgm2", "friction_Nms", "torque_max_Nm", "encoder_count_deg"):
+            if not p[key] > 0:
+                raise ValueError(f"{key} = {p[key]} must be > 0")
+        for key in ("kp", "ki", "kd", "tf_s"):
+            if not p[key] >= 0:
+                raise ValueError(f"{key} = {p[key]} must be >= 0")
+        if not 0 <= p["beta"] <= 1:
+            raise ValueError(f"beta = {p['beta']} must be in [0, 1]")
+        if not p["psi_min_deg"] < p["psi_max_deg"]:
+            raise ValueError(f"psi_min_deg = {p['psi_min_deg']} must be < psi_max_deg = {p['psi_max_deg']}")
+        for key in ("eps_true_deg", "psi0_deg"):
+            if not math.isfinite(p[key]):
+                raise ValueError(f"{key} = {p[key]} must be finite")
+
+    def setup(self):
+        p = self.p
+        self.dev = importlib.import_module(f"{__package__}.{self.driver}").Device(p, self.write)
+        psi = self.dev.step(0.0)
+        self.ref = Reference(psi, psi_min=p["psi_min_deg"], psi_max=p["psi_max_deg"], rate_max=p["psi_rate_max_dps"])
+        self.pid = PID(p["kp"], p["ki"], p["kd"], beta=p["beta"], tf=p["tf_s"])
+        self.pid.start(self.ref.value, psi)
+
+    def step(self):
+        dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
+        psi = self.dev.step(dt)  # the table ran a period under the last command
+        u = self.pid.update(self.ref.step(self._psi_ref(), dt), psi, dt)
+        self.dev.command(u)
+        self.bus.write_many({"table.psi": psi, "table.rate": self.pid.rate, "table.cmd": u})
+
+    def _psi_ref(self) -> float | None:
+        """opt.psi_ref as a number; anything else is reported and the last reference kept."""
+        ref = self.value("opt.psi_ref")
+        try:
+            return None if ref is None else float(ref)
+        except (TypeError, ValueError):
+            self.last_error = f"opt.psi_ref = {ref!r} ignored: not a number of degrees"
+            return None
