@@ -1,6 +1,7 @@
 # The default deployment: every process, simulated, on this machine.
-# `dsim up` starts the processes of one host; see README "hosts.yaml".
-session: demo
+# `dsim up` starts the processes of one host; see README "hosts.yaml". To swap a twin for its real
+# device, change its `driver` (issue 7); to move a process to another PC, move it under that host.
+session: rig
 sync_period_ms: 1.0          # at most one frame per process per ms
 zenoh:
   multicast: false           # no multicast scouting: processes find each other through the host router
@@ -9,14 +10,27 @@ hosts:
     address: 127.0.0.1       # processes of this host listen here (ephemeral ports)
     router: tcp/127.0.0.1:7447   # the launcher's router; the CLI connects here
     processes:
-      tunnel:
+      # --- the simulated rig (DESIGN §3, §5): physical twins
+      tunnel:                # free stream: tunnel.V, tunnel.rho at 10 Hz
         module: processes.tunnel
-        driver: sim
         params: {V: 15.0}
-      wave:
-        module: processes.demo.wave
-        restart: {max: 3, backoff_s: 0.5}
-      meter:
-        module: processes.demo.meter
+      windtunnel:            # the aerodynamic plant on the true shape and angle (sim only)
+        module: processes.windtunnel
+        params: {preset: physical}   # or `paper`: drag reductions near the paper's Table III
+      balance:               # balance.F [Fx, Fy, Mz] at 1 kHz in the balance frame
+        module: processes.balance
+        driver: sim
+      turntable:             # opt.psi_ref -> table.psi at 200 Hz; hides eps_true
+        module: processes.turntable
+        driver: sim
+      servos:                # control.theta_cmd -> servos.theta, truth.z at 200 Hz
+        module: processes.servos
+        driver: sim
+      cameras:               # 2-D centroids of 15 markers in 5 cameras at 250 Hz
+        module: processes.cameras
+        driver: sim
+      # --- the job: until the optimiser lands (issue 6), a jig-shape angle sweep
+      sweep:
+        module: processes.demo.sweep
         job: true            # the session ends when this process ends
-        params: {seconds: 10.0}
+        params: {angles: [-6.0, -3.0, 0.0, 3.0, 6.0], settle_s: 1.5, average_s: 3.0}

@@ -19,9 +19,9 @@ def hosts(tmp_path, text: str):
 
 def test_the_default_hosts_file_loads():
     cfg = load(ROOT / "hosts.yaml")
-    assert cfg.session == "demo" and cfg.host(None).name == "localhost"
-    assert {"tunnel", "wave", "meter"} <= set(cfg.process_names())
-    assert cfg.process("meter").job and cfg.process("tunnel").rate == 10.0
+    assert cfg.session == "rig" and cfg.host(None).name == "localhost"
+    assert {"tunnel", "windtunnel", "balance", "turntable", "servos", "cameras"} <= set(cfg.process_names())
+    assert cfg.process("sweep").job and cfg.process("tunnel").rate == 10.0
     host = cfg.host("localhost")
     assert cfg.process_settings(host)["connect"] == [host.router]
     assert cfg.router_settings(host)["mode"] == "router"
@@ -53,6 +53,13 @@ hosts:
     ("t: {module: processes.tunnel}\n      u: {module: processes.tunnel}",
      "variable tunnel.V has two owners (t and u)"),
     ("t-1: {module: processes.tunnel}", "a process name is letters"),
+    # the simulated rig's physics parameters
+    ("w: {module: processes.windtunnel, params: {chord: -0.3}}", "processes.w.params: chord = -0.3 must be > 0"),
+    ("w: {module: processes.windtunnel, params: {preset: nope}}", "preset 'nope' is unknown (known: physical, paper)"),
+    ("w: {module: processes.windtunnel, params: {root_leak: 2.0}}", "root_leak = 2.0 must be in 0..1"),
+    ("s: {module: processes.servos, params: {backlash_deg: -1.0}}", "backlash_deg = -1.0 must be >= 0"),
+    ("b: {module: processes.balance, params: {white: [1, -2, 0]}}", "Fy.white = -2.0 must be >= 0"),
+    ("r: {module: processes.turntable, params: {encoder_count_deg: 0.0}}", "encoder_count_deg = 0.0 must be > 0"),
 ])
 def test_mistakes_are_named(tmp_path, body, words):
     with pytest.raises(ConfigError) as err:
