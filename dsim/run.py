@@ -18,7 +18,8 @@ def build(cfg: Config, conf: ProcessConf) -> Process:
     bus = Bus(cfg.session, conf.name, host=host.name, zenoh_settings=cfg.process_settings(host),
               outputs=conf.cls.variables(conf.name, params, conf.driver), inputs=conf.cls.input_patterns(conf.driver),
               period=cfg.sync_period_ms * 1e-3,
-              meta={"module": conf.module, "driver": conf.driver, "rate": conf.rate, "parameters": conf.cls.public_params(params),
+              meta={"module": conf.module, "driver": conf.driver, "rate": conf.rate,
+                    "parameters": conf.cls.public_params(params),
                     "version": __version__})
     return conf.cls(conf.name, bus, params=params, driver=conf.driver, rate=conf.rate, spin_us=conf.spin_us)
 

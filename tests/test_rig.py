@@ -15,8 +15,8 @@ from tests.conftest import Up, peer, wait_for, write_hosts
 
 TWINS = """\
     tunnel: {module: processes.tunnel}
-    windtunnel: {module: processes.windtunnel}
-    balance: {module: processes.balance}
+    windtunnel: {module: processes.windtunnel, params: {unsteady: 0.001}}
+    balance: {module: processes.balance, params: {slow: [0.0, 0.05, 0.0], drift_per_s: [0.0, 0.0, 0.0]}}
     turntable: {module: processes.turntable, params: {psi_rate_max_dps: 20.0}}
     servos: {module: processes.servos}
     cameras: {module: processes.cameras}
@@ -27,7 +27,7 @@ ICD = {
     "tunnel.V": ("tunnel", (), "m/s", 10), "tunnel.rho": ("tunnel", (), "kg/m^3", 10),
     "truth.CL": ("windtunnel", (), "", 100), "truth.lift": ("windtunnel", (), "N", 100),
     "truth.drag": ("windtunnel", (), "N", 100),
-    "balance.F": ("balance", (3,), "N, N, N m", 1000),
+    "balance.F": ("balance", (3,), "N, N, N m", 1000),  # samples, in blocks
     "table.psi": ("turntable", (), "deg", 200), "truth.alpha": ("turntable", (), "deg", 200),
     "servos.theta": ("servos", (12,), "deg", 200), "truth.z": ("servos", (12,), "mm", 200),
     "cameras.centroids": ("cameras", (5, 15, 2), "px", 250),
@@ -88,10 +88,27 @@ def test_the_physical_chain_table_angle_forces_balance(rig):
     bus.end_step()
     wait_for(lambda: np.all(bus.value("truth.z") > 3.0), 10, what="the trailing edge down")
     wait_for(lambda: bus.value("truth.lift") > lift_flat * 1.2, 10, what="more lift from camber")
+    wait_for(lambda: settled(bus, "truth.lift"), 10, interval=0.0, what="the flow settled")
+    # the balance sees the true forces (Fy = L cos a + D sin a) through its noise, in the same window
     bus.take("balance.F")
-    F = []
-    wait_for(lambda: F.extend(s.value for s in bus.take("balance.F")) or len(F) >= 2000, 10, what="2 s of samples")
-    fy = np.mean([f[1] for f in F])
-    lift, drag, alpha = bus.value("truth.lift"), bus.value("truth.drag"), bus.value("truth.alpha")
-    # Fy = L cos a + D sin a: the balance sees the true forces through its noise
-    assert fy == pytest.approx(lift * np.cos(np.radians(alpha)) + drag * np.sin(np.radians(alpha)), abs=1.5)
+    F, truth = [], []
+
+    def collect():
+        F.extend(s.value for s in bus.take("balance.F"))
+        lift, drag, a = bus.value("truth.lift"), bus.value("truth.drag"), np.radians(bus.value("truth.alpha"))
+        truth.append(lift * np.cos(a) + drag * np.sin(a))
+        return len(F) >= 2000
+
+    wait_for(collect, 10, interval=0.02, what="2 s of samples")
+    assert np.mean([f[1] for f in F]) == pytest.approx(np.mean(truth), abs=0.6)
+
+
+def settled(bus, name, window=0.5, tol=0.02) -> bool:
+    """Has `name` stayed within a fraction tol of its value for `window` seconds? (bounded by the
+    caller's wait_for)"""
+    v0, t0 = bus.value(name), time.monotonic()
+    while time.monotonic() - t0 < window:
+        if abs(bus.value(name) - v0) > tol * abs(v0):
+            return False
+        time.sleep(0.02)
+    return True

@@ -92,8 +92,8 @@ def main(argv: list[str] | None = None) -> int:
             bus = None
             while bus is None:
                 try:
-                    bus = connect(argparse.Namespace(file=str(hosts), host=None, connect=None),
-                                  inputs=("*.health",))
+                    # no subscription: health() asks each owner's snapshot, so the bench adds no load
+                    bus = connect(argparse.Namespace(file=str(hosts), host=None, connect=None))
                 except CliError:
                     if time.monotonic() > deadline or up.poll() is not None:
                         raise

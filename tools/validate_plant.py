@@ -6,6 +6,7 @@
   a rectangular wing of the same aspect ratio;
 - jig polar of each preset vs the paper-derived points, and the zero-lift alpha;
 - the reference optimum (SLSQP and CMA-ES) at CLt 0.35 / 0.50 / 0.65 / 0.80 for each preset;
+- the scatter of CL and CD that the default balance noise leaves in 1, 5, 10 and 40 s averages;
 - timings: one evaluation (warm start) and one trim, median and p99 over many calls.
 """
 
@@ -21,6 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from processes.balance import PROCESS as Balance  # noqa: E402
+from processes.balance.noise import average_std  # noqa: E402
 from processes.windtunnel.liftingline import RAD, LiftingLine  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import JIG_ALPHA0_DEG, JIG_CD, JIG_CL, PRESETS, Plant  # noqa: E402
@@ -61,6 +64,14 @@ def lifting_line_checks(stations: int = 40, alpha: float = 5.0, span: float = 1.
                           "CDi": CDi, "CDi_glauert": CDg, "CDi_err_pct": 100 * (CDi / CDg - 1),
                           "e_glauert": CLg**2 / (np.pi * AR * CDg)}
     return out
+
+
+def balance_scatter(plant: Plant, V: float = 15.0, rho: float = 1.225) -> dict:
+    """Std of CL and CD from T-second averages of the default balance noise (Fy ~ lift, Fx ~ drag)."""
+    qS = 0.5 * rho * V * V * plant.ll.area
+    fx, fy, _ = Balance.channels(Balance.params)
+    return {f"{T:g}s": {"CL_std": average_std(fy, T) / qS, "CD_std": average_std(fx, T) / qS}
+            for T in (1.0, 5.0, 10.0, 40.0)}
 
 
 def timings(plant: Plant, n: int = 300) -> dict:
@@ -112,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                 entry["optimum"].append(r)
         presets[name] = entry
     report["presets"] = presets
+    report["balance_average_scatter"] = balance_scatter(Plant())
     report["timings"] = timings(Plant())
     ll = report["lifting_line"]
     report["targets"] = {

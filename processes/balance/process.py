@@ -1,6 +1,14 @@
-"""The balance process: one force sample per tick, as a stream (every sample reaches the optimiser)."""
+"""The balance process: force samples at `fs_hz` (1 kHz), as a stream (every sample reaches the optimiser).
+
+Like a DAQ read in buffers, each tick delivers the block of samples taken since the last one, each
+stamped with its own sample time: at the default 200 Hz ticks, 5 samples a tick. One sample a tick
+(`rate: 1000` in hosts.yaml) works too, but a 1 kHz wake-up costs ~20% of a core on a small VM, and
+the averages the optimiser takes (seconds) gain nothing from 5 ms less delivery delay.
+"""
 
 from __future__ import annotations
+
+import time
 
 from dsim import Process, Var
 
@@ -10,9 +18,10 @@ CHANNELS = ("Fx", "Fy", "Mz")
 
 
 class Balance(Process):
-    rate = 1000.0
+    rate = 200.0  # ticks (deliveries) per second; the sampling rate is fs_hz
     drivers = ("sim",)
     params = {
+        "fs_hz": 1000.0,  # sampling rate (paper §V-A: 1000 Hz)
         # per channel [Fx N, Fy N, Mz N m]; see noise.py for what each part is and why these values
         "white": [0.5, 1.5, 0.1],
         "vibration": [0.6, 2.0, 0.2],
@@ -44,11 +53,20 @@ class Balance(Process):
                 raise ValueError(f"{key} = {v!r} must be a list of 3 numbers [Fx, Fy, Mz]")
         for name, ch in zip(CHANNELS, cls.channels(p)):
             ch.check(name)
+        if not p["fs_hz"] > 0:
+            raise ValueError(f"fs_hz = {p['fs_hz']} must be > 0")
 
     def setup(self):
         from .sim import SimBalance
 
-        self.dev = SimBalance(self, self.channels(self.p), self.rate_hz, self.p["seed"])
+        fs = self.p["fs_hz"]
+        self.block = round(fs / self.rate_hz)
+        if self.block < 1 or abs(self.block * self.rate_hz - fs) > 1e-6 * fs:
+            raise ValueError(f"fs_hz = {fs:g} is not a whole number of samples per tick at {self.rate_hz:g} Hz")
+        self.dt_ns = round(1e9 / fs)
+        self.dev = SimBalance(self, self.channels(self.p), fs, self.p["seed"])
 
     def step(self):
-        self.write("balance.F", self.dev.sample())
+        now = time.time_ns()
+        for k, F in enumerate(self.dev.samples(self.block)):
+            self.write("balance.F", F, now - (self.block - 1 - k) * self.dt_ns)

@@ -7,7 +7,7 @@ import numpy as np
 from .frame import to_balance
 from .noise import BalanceNoise, ChannelNoise
 
-BLOCK = 200  # noise samples generated at once: a block costs about what one sample does
+BLOCK = 1000  # noise samples generated at once: a block costs about what one sample does
 
 
 class SimBalance:
@@ -17,14 +17,15 @@ class SimBalance:
         self._block = np.empty((0, 3))
         self._i = 0
 
-    def sample(self) -> np.ndarray:
-        """One sample [Fx, Fy, Mz]; zero load until the wind tunnel twin reports forces."""
+    def samples(self, n: int) -> np.ndarray:
+        """The next n samples (n, 3) [Fx, Fy, Mz]; zero load until the wind tunnel twin reports forces."""
         v = self.proc.value
         lift, drag, alpha = v("truth.lift", 0.0), v("truth.drag", 0.0), v("truth.alpha", 0.0)
         fx, fy = to_balance(lift, drag, alpha)
         mz = v("truth.moment", 0.0)  # the wind tunnel twin gives it about the balance axis
-        if self._i >= len(self._block):
-            self._block, self._i = self.noise.sample(BLOCK), 0
-        n = self._block[self._i]
-        self._i += 1
-        return np.array([fx + n[0], fy + n[1], mz + n[2]])
+        if self._i + n > len(self._block):
+            # a whole number of blocks of n, so that no generated sample is skipped
+            self._block, self._i = self.noise.sample(n * -(-BLOCK // n)), 0
+        noise = self._block[self._i:self._i + n]
+        self._i += n
+        return noise + np.array([fx, fy, mz])

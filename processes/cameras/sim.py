@@ -25,6 +25,7 @@ from .markers import Vibration, bending_mode, body_positions, rotation, tunnel_p
 
 TRUTH_INPUTS = ("truth.z", "truth.alpha")  # TE displacements [12] mm, aerodynamic angle deg
 MARGIN_PX = 2.0  # a blob this close to the image edge is cut and not reported
+TIP_STEP_M = 1e-4  # finite step for the vibration's pixel derivative
 
 
 class CameraTwin:
@@ -46,6 +47,7 @@ class CameraTwin:
         self.vibration = Vibration(1e-3 * vibration_mm, vibration_hz, seed=seeds[1])
         self.mode = bending_mode(self.layout.positions[:, 1])
         self.n_z = int(self.layout.stations.max()) + 1
+        self._cache = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -73,17 +75,31 @@ class CameraTwin:
 
     def frame(self, z_mm: np.ndarray, alpha_deg: float, t_s: float) -> np.ndarray:
         """One exposure at camera time t_s: centroids (n, m, 2) px, NaN where a marker is not reported."""
-        uv, mask = self.seen(self.points(z_mm, alpha_deg, self.vibration.tip(t_s)), alpha_deg)
+        uv0, mask, duv = self._geometry(z_mm, alpha_deg)
+        uv = uv0 + duv * self.vibration.tip(t_s)
         if self.noise:
             uv = uv + self.noise * self.rng.standard_normal(uv.shape)
         if self.dropout:
-            mask &= self.rng.random(mask.shape) >= self.dropout
+            mask = mask & (self.rng.random(mask.shape) >= self.dropout)
         out = np.where(mask[..., None], uv, np.nan)
         if self.labelled:
             return out
-        # unlabelled: seen blobs first in a random order, then the NaN rows
         order = np.argsort(np.where(mask, self.rng.random(mask.shape), 2.0), axis=1)
         return np.take_along_axis(out, order[..., None], axis=1)
+
+    def _geometry(self, z_mm: np.ndarray, alpha_deg: float):
+        """Pixels and mask of the still wing, and their derivative with the vibration's tip displacement.
+
+        Recomputed only when the shape or the angle move (most frames they do not); the vibration
+        (tenths of a mm) enters linearly, exact to ~1e-6 px."""
+        z = np.asarray(z_mm, float)
+        c = self._cache
+        if c is None or c[1] != alpha_deg or not np.array_equal(c[0], z):
+            p0 = self.points(z, alpha_deg)
+            uv0, mask = self.seen(p0, alpha_deg)
+            uv1, _ = self.rig.project(self.points(z, alpha_deg, TIP_STEP_M), MARGIN_PX)
+            c = self._cache = (z.copy(), alpha_deg, (uv0, mask, (uv1 - uv0) / TIP_STEP_M))
+        return c[2]
 
 
 class SimSource:

@@ -15,6 +15,8 @@ from dsim import Process, Var
 
 from .plant import DEFAULT_PRESET, Plant, PlantParams
 
+ALPHA_TOL_DEG = 1e-3  # ΔCL ~ 1e-4: a hundredth of a 40 s average's scatter
+Z_TOL_MM = 1e-3
 _PLANT = {f.name: f.default for f in dataclasses.fields(PlantParams)
           if f.name not in ("table", "dCD0", "dk", "calib_V", "calib_rho")}
 
@@ -69,10 +71,9 @@ class WindTunnel(Process):
         V, rho = self.value("tunnel.V"), self.value("tunnel.rho")
         if z is None or alpha is None or V is None or rho is None:
             return  # waiting for the servos, the table and the tunnel
-        key = (np.round(z, 4).tobytes(), round(alpha, 5), round(V, 4), round(rho, 5))
-        if key != self._key:
+        if self._changed(z, alpha, V, rho):
             r = self.plant.evaluate(alpha, z, V, rho)
-            self._key, self._target = key, np.array([r.CL, r.CD, r.Cm])
+            self._key, self._target = (np.array(z, float), alpha, V, rho), np.array([r.CL, r.CD, r.Cm])
         lag = 1.0 - np.exp(-dt / self.p["tau_s"]) if self.p["tau_s"] > 0 else 1.0
         self.coef = self._target.copy() if self.coef is None else self.coef + lag * (self._target - self.coef)
         a = np.exp(-dt / self.p["unsteady_tau_s"]) if self.p["unsteady_tau_s"] > 0 else 0.0
@@ -87,3 +88,12 @@ class WindTunnel(Process):
         self.write("truth.lift", lift)
         self.write("truth.drag", drag)
         self.write("truth.moment", moment)
+
+    def _changed(self, z, alpha, V, rho) -> bool:
+        """Worth a new plant evaluation? Shape and angle to well below what the balance resolves;
+        V and rho only change the Reynolds number here (the forces use the live q), so 1% is plenty."""
+        if self._key is None:
+            return True
+        z0, a0, V0, r0 = self._key
+        return (abs(alpha - a0) > ALPHA_TOL_DEG or np.max(np.abs(z - z0)) > Z_TOL_MM
+                or abs(V - V0) > 0.01 * V0 or abs(rho - r0) > 0.01 * r0)
