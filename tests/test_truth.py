@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -41,3 +43,14 @@ def test_no_driver_but_sim_declares_truth(module):
             continue
         assert not [v for v in cls.variables("p", cls.params, driver) if v.name.startswith("truth.")]
         assert not [p for p in cls.input_patterns(driver) if p.startswith("truth.")]
+
+
+def test_pure_cores_import_neither_zenoh_nor_dsim():
+    """The house rule: algorithm cores are plain numpy/scipy; only process and driver modules see the bus."""
+    cores = [p for p in PROCESSES.rglob("*.py")
+             if p.name not in ("__init__.py", "process.py", "sim.py") and "demo" not in p.parts]
+    names = [".".join(p.relative_to(ROOT).with_suffix("").parts) for p in cores]
+    code = ("import sys\n" + "".join(f"import {n}\n" for n in names)
+            + "bad = [m for m in ('zenoh', 'dsim') if m in sys.modules]\nprint(bad)\nsys.exit(bool(bad))\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr

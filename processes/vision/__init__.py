@@ -1,0 +1,1 @@
+"""Vision: five-camera marker tracking and trailing-edge shape reconstruction (paper §IV-A)."""
