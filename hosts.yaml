@@ -29,6 +29,10 @@ hosts:
       cameras:               # 2-D centroids of 15 markers in 5 cameras at 250 Hz
         module: processes.cameras
         driver: sim
+      # --- sensing
+      vision:                # cameras.centroids -> vision.z [12] mm in F_B, at the cameras' 250 Hz
+        module: processes.vision
+        driver: sim
       # --- the job: until the optimiser lands (issue 6), a jig-shape angle sweep
       sweep:
         module: processes.demo.sweep

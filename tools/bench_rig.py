@@ -72,18 +72,12 @@ def rig_hosts(src: Path, dst: Path, host: str | None) -> list[str]:
     return list(hraw["processes"])
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--hosts", type=Path, default=ROOT / "hosts.yaml")
-    ap.add_argument("--host", default=None)
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--warmup", type=float, default=5.0)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-    say = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
+def measure(src: Path, host: str | None = None, seconds: float = 20.0, warmup: float = 5.0,
+            say=lambda *a: None) -> dict:
+    """Run the non-job processes of one host of `src` and measure them; the report as a dict."""
     with tempfile.TemporaryDirectory() as tmp:
         hosts = Path(tmp) / "hosts.yaml"
-        names = rig_hosts(args.hosts, hosts, args.host)
+        names = rig_hosts(src, hosts, host)
         say(f"starting {', '.join(names)}")
         up = subprocess.Popen([sys.executable, "-m", "dsim.cli", "up", str(hosts)], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
@@ -102,11 +96,11 @@ def main(argv: list[str] | None = None) -> int:
                 while time.monotonic() < deadline and not all(health(bus, n).get("state") == "running"
                                                                for n in names):
                     time.sleep(0.2)
-                say(f"all running; warm-up {args.warmup:g} s")
-                time.sleep(args.warmup)
+                say(f"all running; warm-up {warmup:g} s")
+                time.sleep(warmup)
                 h0, c0, t0 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
-                say(f"measuring {args.seconds:g} s")
-                time.sleep(args.seconds)
+                say(f"measuring {seconds:g} s")
+                time.sleep(seconds)
                 h1, c1, t1 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
             finally:
                 bus.close()
@@ -123,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         late = (b.get("overruns", 0) - a.get("overruns", 0)) + (b.get("skipped", 0) - a.get("skipped", 0))
         ticks = steps + (b.get("skipped", 0) - a.get("skipped", 0))
         procs[n] = {"target_hz": b.get("target_hz", 0.0), "achieved_hz": steps / (t1 - t0),
-                    "on_time_pct": 100.0 * (1 - late / ticks) if ticks else None,
+                    # event-driven processes (no rate) have no ticks to be late for
+                    "on_time_pct": 100.0 * (1 - late / ticks) if ticks and b.get("target_hz") else None,
                     "late_p99_us": b.get("late_p99_us"), "step_p99_us": b.get("step_p99_us"),
                     "cpu_pct": b.get("cpu_pct"), "state": b.get("state"), "last_error": b.get("last_error")}
     cores = (c1 - c0) / (t1 - t0)
@@ -132,6 +127,19 @@ def main(argv: list[str] | None = None) -> int:
               "os_cpus": os.cpu_count(),
               "targets": {"on_time_ge_99pct": all((p["on_time_pct"] or 0) >= 99.0 for p in timed),
                           "one_core_free": cores <= (os.cpu_count() or 2) - 1.0}}
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hosts", type=Path, default=ROOT / "hosts.yaml")
+    ap.add_argument("--host", default=None)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--warmup", type=float, default=5.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    say = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    report = measure(args.hosts, args.host, args.seconds, args.warmup, say)
     print(json.dumps(report, indent=None if args.json else 1))
     return 0 if all(report["targets"].values()) else 1
 

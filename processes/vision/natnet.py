@@ -363,3 +363,32 @@ class Receiver:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class Source:
+    """The vision process's `natnet` driver: Motive's labeled 3-D markers, mapped to the layout's ids.
+
+    Motive triangulates, so this source gives points (15, 3) mm in Motive's frame, which its ground-plane
+    calibration must make the tunnel frame F_T; the vision process then fits F_B and the displacements
+    as for the 2-D path. Parameters: natnet_ids (Motive's full marker id of layout marker 0..14),
+    natnet_port, natnet_group ("" = unicast), natnet_version, natnet_scale (Motive units to mm)."""
+
+    inputs = ()  # nothing from the bus: the frames come over UDP
+    kind = "points"
+
+    def __init__(self, proc) -> None:
+        p = proc.p
+        self.ids = [int(i) for i in p["natnet_ids"]]
+        self.scale = float(p["natnet_scale"])
+        self.rx = Receiver(tuple(p["natnet_version"]), port=int(p["natnet_port"]),
+                           group=p["natnet_group"] or None, bind="0.0.0.0")
+
+    def frames(self, timeout: float) -> list[tuple[int, np.ndarray]]:
+        first = self.rx.recv(timeout)
+        if first is None:
+            return []
+        newest = self.rx.poll() or first  # behind: only the newest counts (its own frame counter says how many)
+        return [(time.time_ns(), self.scale * newest.positions(self.ids))]
+
+    def close(self) -> None:
+        self.rx.close()
