@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from dsim import Var
 from dsim.rate import RateLoop
 from tests.conftest import ROOT, wait_for, write_hosts
 
@@ -38,8 +39,9 @@ def test_health_reports_rate_and_a_crash_with_its_cause(make_bus, router, sessio
           module: processes.tunnel
         crasher:
           module: tests.procs.crasher
+          params: {wait_for: watcher.go}
         """, session=session_name, port=int(router.rsplit(":", 1)[1]))
-    watcher = make_bus("watcher", inputs=["tunnel.health", "crasher.health"])
+    watcher = make_bus("watcher", inputs=["tunnel.health", "crasher.health"], outputs=[Var("watcher.go", "bool")])
     procs = [subprocess.Popen([sys.executable, "-m", "dsim.run", str(hosts), name], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for name in ("tunnel", "crasher")]
     try:
@@ -47,6 +49,9 @@ def test_health_reports_rate_and_a_crash_with_its_cause(make_bus, router, sessio
             s = watcher.read("crasher.health")
             return s is not None and json.loads(s.value)["state"] == "fault" and json.loads(s.value)
 
+        wait_for(lambda: watcher.read("crasher.health") is not None, 20, what="the crasher running")
+        watcher.write("watcher.go", True)  # now that the watcher hears it: crash
+        watcher.end_step()
         h = wait_for(crashed, 15, what="the crasher's last health")
         assert "RuntimeError: deliberate crash for the test" in h["last_error"]
         assert procs[1].wait(timeout=10) == 1
