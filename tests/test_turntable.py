@@ -150,7 +150,8 @@ def test_bad_parameters_are_named(key, value, words):
 def test_truth_is_declared_for_the_sim_driver_only():
     Turntable.check_truth()
     names = [v.name for v in Turntable.variables("turntable", P, "sim")]
-    assert names == ["table.psi", "table.rate", "table.cmd", "truth.alpha", "turntable.health"]
+    assert names == ["table.psi", "table.rate", "table.cmd", "table.target", "table.settled", "truth.alpha",
+                     "turntable.health"]
 
 
 def test_the_process_follows_psi_ref_on_the_bus(up):
@@ -163,3 +164,19 @@ def test_the_process_follows_psi_ref_on_the_bus(up):
         alpha = wait_for(lambda: bus.read("truth.alpha"), 5, what="truth.alpha").value
         assert alpha == pytest.approx(3.0 + P["eps_true_deg"], abs=2 * COUNT)
         assert abs(bus.read("table.cmd").value) < 0.2 and abs(bus.read("table.rate").value) < 1.0
+
+
+def test_settled_only_at_the_target_and_still():
+    from processes.turntable.table import Reference, Settled
+
+    ref = Reference(0.0, psi_min=-20.0, psi_max=20.0, rate_max=10.0)
+    s = Settled(tol=0.05, rate_tol=0.1, hold_s=0.25)
+    dt = 0.005
+    ref.step(2.0, dt)
+    assert not s.update(ref, 0.0, 0.0, dt)  # the ramp is not done
+    while ref.value != ref.target:
+        ref.step(2.0, dt)
+    assert not any(s.update(ref, 2.0, 0.0, dt) for _ in range(49))  # not yet held 0.25 s
+    assert s.update(ref, 2.0, 0.0, dt)
+    assert not s.update(ref, 2.0, 0.5, dt)  # moving again
+    assert not s.update(ref, 2.07, 0.0, dt)  # off by more than the tolerance

@@ -19,9 +19,9 @@ from processes.balance.frame import to_wind
 
 class Sweep(Process):
     rate = None
-    inputs = ("balance.F", "table.psi", "tunnel.V", "tunnel.rho")
+    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho")
     params = {"angles": [-6.0, -3.0, 0.0, 3.0, 6.0], "settle_s": 1.5, "average_s": 3.0, "area_m2": 0.54,
-              "tolerance_deg": 0.02, "timeout_s": 30.0}
+              "tolerance_deg": 1e-6, "timeout_s": 30.0}
     outputs = (
         Var("opt.psi_ref", unit="deg", limits=(-20.0, 20.0), description="table angle reference"),
         Var("sweep.CL", description="measured lift coefficient of the last point"),
@@ -63,11 +63,12 @@ class Sweep(Process):
         print("sweep: summary " + json.dumps({"points": points, "alpha_is_psi": True}), flush=True)
 
     def _reach(self, psi_ref: float) -> bool:
-        """Wait until the table reads psi_ref (within the tolerance) and the tunnel is running."""
+        """Wait until the table has taken psi_ref as its target and settled there, and the tunnel runs."""
         end = time.monotonic() + self.p["timeout_s"]
         while self.running and time.monotonic() < end:
-            psi, V = self.value("table.psi"), self.value("tunnel.V")
-            if psi is not None and V and abs(psi - psi_ref) <= self.p["tolerance_deg"]:
+            target, V = self.value("table.target"), self.value("tunnel.V")
+            if (target is not None and V and abs(target - psi_ref) <= self.p["tolerance_deg"]
+                    and self.value("table.settled")):
                 return True
             self.sleep(0.05)
         if self.running:

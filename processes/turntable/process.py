@@ -13,7 +13,7 @@ import math
 from dsim import Process, Var
 
 from .pid import PID
-from .table import Reference
+from .table import Reference, Settled
 
 
 class Turntable(Process):
@@ -32,21 +32,26 @@ class Turntable(Process):
         "encoder_count_deg": 0.001,  # an MSR-40 class modular angle encoder, interpolated
         "eps_true_deg": 1.6,  # hidden misalignment alpha - psi (paper §VI-C); sim driver only
         "psi0_deg": 0.0,  # table angle at power-up
+        # table.settled: within settle_tol_deg of the target, slower than settle_rate_dps, for settle_hold_s
+        "settle_tol_deg": 0.05, "settle_rate_dps": 0.1, "settle_hold_s": 0.25,
     }
     outputs = (
         Var("table.psi", unit="deg", description="table angle, encoder reading"),
         Var("table.rate", unit="deg/s", description="table rate, filtered difference of the encoder"),
         Var("table.cmd", limits=(-1.0, 1.0), description="motor command, a fraction of the torque limit"),
+        Var("table.target", unit="deg", description="the reference in force: opt.psi_ref clamped to the range"),
+        Var("table.settled", "bool", description="at the target and still: the experiment may average"),
     )
     sim_outputs = (Var("truth.alpha", unit="deg", description="true angle of attack = psi + eps_true"),)
     sim_params = ("eps_true_deg",)  # what Algorithm 2 must estimate: not shown by `dsim ls`
 
     @classmethod
     def check_params(cls, p):
-        for key in ("psi_rate_max_dps", "inertia_kgm2", "friction_Nms", "torque_max_Nm", "encoder_count_deg"):
+        for key in ("psi_rate_max_dps", "inertia_kgm2", "friction_Nms", "torque_max_Nm", "encoder_count_deg",
+                    "settle_tol_deg", "settle_rate_dps"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
-        for key in ("kp", "ki", "kd", "tf_s"):
+        for key in ("kp", "ki", "kd", "tf_s", "settle_hold_s"):
             if not p[key] >= 0:
                 raise ValueError(f"{key} = {p[key]} must be >= 0")
         if not 0 <= p["beta"] <= 1:
@@ -64,13 +69,16 @@ class Turntable(Process):
         self.ref = Reference(psi, psi_min=p["psi_min_deg"], psi_max=p["psi_max_deg"], rate_max=p["psi_rate_max_dps"])
         self.pid = PID(p["kp"], p["ki"], p["kd"], beta=p["beta"], tf=p["tf_s"])
         self.pid.start(self.ref.value, psi)
+        self.settled = Settled(p["settle_tol_deg"], p["settle_rate_dps"], p["settle_hold_s"])
 
     def step(self):
         dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
         psi = self.dev.step(dt)  # the table ran a period under the last command
         u = self.pid.update(self.ref.step(self._psi_ref(), dt), psi, dt)
         self.dev.command(u)
-        self.bus.write_many({"table.psi": psi, "table.rate": self.pid.rate, "table.cmd": u})
+        settled = self.settled.update(self.ref, psi, self.pid.rate, dt)
+        self.bus.write_many({"table.psi": psi, "table.rate": self.pid.rate, "table.cmd": u,
+                             "table.target": self.ref.target, "table.settled": settled})
 
     def _psi_ref(self) -> float | None:
         """opt.psi_ref as a number; anything else is reported and the last reference kept."""

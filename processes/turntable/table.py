@@ -48,3 +48,17 @@ class Reference:
         limit = self.rate_max * dt
         self.value += min(limit, max(-limit, self.target - self.value))
         return self.value
+
+
+class Settled:
+    """The table is settled when the reference ramp is done and psi has stayed within `tol` of the
+    target, at less than `rate_tol`, for `hold_s`: what the experiment waits for before it averages."""
+
+    def __init__(self, tol: float, rate_tol: float, hold_s: float) -> None:
+        self.tol, self.rate_tol, self.hold_s = tol, rate_tol, hold_s
+        self.since = 0.0
+
+    def update(self, ref: Reference, psi: float, rate: float, dt: float) -> bool:
+        still = ref.value == ref.target and abs(psi - ref.target) <= self.tol and abs(rate) <= self.rate_tol
+        self.since = self.since + dt if still else 0.0
+        return self.since >= self.hold_s
