@@ -1,0 +1,118 @@
+"""The shape control process (paper §IV-B): `opt.z_ref` and `vision.z` in, `control.theta_cmd` out, at 60 Hz.
+
+The controller (shape.py: adaptive, feedforward or PID, chosen by `mode`) turns the reference TE shape
+and the measured one into servo commands. Guards around it:
+- a z_ref with any |z_i| over `z_max_mm` (the optimiser's TE limit) is refused, said in `control.status`
+  and the health's last error, and never reaches the servos: the last accepted reference stays;
+- when `vision.z` is older than `stale_s` or no station is valid, the command is held and the status
+  says so; stations that are invalid this frame are held by the controller itself;
+- whatever the controller computes, the command is clamped to ±`theta_max_deg`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dsim import Process, Var
+from processes.wing.geometry import N_ACTUATORS
+
+from . import shape
+
+MODES = ("adaptive", "pid", "feedforward")
+
+
+class Control(Process):
+    rate = 60.0  # paper §IV-A: the control sampling interval is 16.67 ms
+    drivers = ("sim",)  # the controller is software: the same with a real rig
+    inputs = ("opt.z_ref", "vision.z", "vision.valid")
+    params = {
+        "mode": "adaptive",
+        "z_max_mm": 10.0,  # the TE limit (paper §V-C)
+        "theta_max_deg": 25.0,  # the servo limit (paper §V-A)
+        "stale_s": 0.1,  # vision older than this: hold the command
+        "g0_mm_per_deg": 0.45,  # adaptive: the prior own gain dz/dθ (26 mm linkage: 26·π/180)
+        "feedforward_map": "",  # feedforward: an .npz with theta_grid (k,) deg and z_table (k, 12) mm, wind off
+    }
+    outputs = (
+        Var("control.theta_cmd", shape=(N_ACTUATORS,), unit="deg", limits=(-25.0, 25.0),
+            description="servo commands"),
+        Var("control.err", shape=(N_ACTUATORS,), unit="mm", nonfinite=True,
+            description="z_ref - vision.z; NaN where the station is not measured"),
+        Var("control.z_ref", shape=(N_ACTUATORS,), unit="mm", description="the reference in force"),
+        Var("control.mode", "str", description="the controller in use"),
+        Var("control.status", "str", description="tracking, holding (and why), or the last refusal"),
+    )
+
+    @classmethod
+    def check_params(cls, p):
+        if p["mode"] not in MODES:
+            raise ValueError(f"mode {p['mode']!r} is unknown (known: {', '.join(MODES)})")
+        if p["mode"] == "feedforward" and not Path(p["feedforward_map"]).is_file():
+            raise ValueError(f"mode feedforward needs feedforward_map, the wind-off θ→z map (.npz); "
+                             f"{p['feedforward_map']!r} is not a file")
+        if not 0.05 <= p["g0_mm_per_deg"] <= 5:
+            raise ValueError(f"g0_mm_per_deg = {p['g0_mm_per_deg']} must be in 0.05..5")
+        if not 0 < p["z_max_mm"] <= 20:
+            raise ValueError(f"z_max_mm = {p['z_max_mm']} must be in (0, 20]")
+        if not 0 < p["theta_max_deg"] <= 25:
+            raise ValueError(f"theta_max_deg = {p['theta_max_deg']} must be in (0, 25] (the servos' range)")
+        if not p["stale_s"] > 0:
+            raise ValueError(f"stale_s = {p['stale_s']} must be > 0")
+
+    def setup(self):
+        self.ctrl = self._controller()
+        self.theta = np.zeros(N_ACTUATORS)
+        self.ctrl.reset(self.theta)
+        self.z_ref = np.zeros(N_ACTUATORS)
+        self.ref_seq = None
+        self.refusal = ""
+        self.write("control.mode", self.p["mode"])
+        self.write("control.z_ref", self.z_ref)
+        self.write("control.theta_cmd", self.theta)
+
+    def _controller(self) -> shape.ShapeController:
+        p, lim = self.p, self.p["theta_max_deg"]
+        if p["mode"] == "adaptive":
+            return shape.Adaptive(np.full(N_ACTUATORS, p["g0_mm_per_deg"]), theta_max=lim)
+        if p["mode"] == "pid":
+            return shape.PID(theta_max=lim)
+        with np.load(p["feedforward_map"]) as m:
+            return shape.Feedforward(m["theta_grid"], m["z_table"], theta_max=lim)
+
+    def step(self):
+        self._take_reference()
+        z = self.read("vision.z")
+        valid = self.value("vision.valid")
+        if z is None or valid is None or z.age > self.p["stale_s"] or not np.any(valid):
+            why = "no vision yet" if z is None else (
+                f"vision.z is {z.age * 1e3:.0f} ms old" if z.age > self.p["stale_s"] else "no station valid")
+            self._status(f"holding: {why}")
+            return  # the last command stays with the servos
+        theta = self.ctrl.update(self.z_ref, z.value, np.asarray(valid, bool), 1.0 / self.rate_hz)
+        lim = self.p["theta_max_deg"]
+        if np.all(np.isfinite(theta)):  # else the last command stays
+            self.theta = np.clip(theta, -lim, lim)
+        err = np.where(valid, self.z_ref - z.value, np.nan)
+        self.bus.write_many({"control.theta_cmd": self.theta, "control.err": err})
+        self._status("tracking")
+
+    def _take_reference(self) -> None:
+        s = self.read("opt.z_ref")
+        if s is None or s.seq == self.ref_seq:
+            return
+        self.ref_seq = s.seq
+        ref = np.asarray(s.value, float)
+        if ref.shape != (N_ACTUATORS,) or not np.all(np.abs(ref) <= self.p["z_max_mm"]):
+            self.refusal = self.last_error = (
+                f"opt.z_ref = {np.round(ref, 2).tolist()} refused: needs {N_ACTUATORS} values within "
+                f"±{self.p['z_max_mm']:g} mm; keeping {np.round(self.z_ref, 2).tolist()}")
+            return
+        self.z_ref, self.refusal = ref, ""
+        self.write("control.z_ref", ref)
+
+    def _status(self, text: str) -> None:
+        text = f"{text}; {self.refusal}" if self.refusal else text
+        if self.value("control.status") != text:
+            self.write("control.status", text)
