@@ -33,6 +33,10 @@ hosts:
       vision:                # cameras.centroids -> vision.z [12] mm in F_B, at the cameras' 250 Hz
         module: processes.vision
         driver: sim
+      # --- control
+      control:               # opt.z_ref (the jig, until the optimiser writes one), vision.z -> control.theta_cmd
+        module: processes.control
+        params: {mode: adaptive}
       # --- the job: until the optimiser lands (issue 6), a jig-shape angle sweep
       sweep:
         module: processes.demo.sweep

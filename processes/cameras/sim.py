@@ -26,6 +26,8 @@ from .markers import Vibration, bending_mode, body_positions, rotation, tunnel_p
 TRUTH_INPUTS = ("truth.z", "truth.alpha")  # TE displacements [12] mm, aerodynamic angle deg
 MARGIN_PX = 2.0  # a blob this close to the image edge is cut and not reported
 TIP_STEP_M = 1e-4  # finite step for the vibration's pixel derivative
+Z_STEP_MM = 0.01  # finite step for the TE displacements' pixel derivative
+Z_LINEAR_MM = 0.5  # how far the shape may move from the linearisation point before it is renewed
 
 
 class CameraTwin:
@@ -48,6 +50,8 @@ class CameraTwin:
         self.mode = bending_mode(self.layout.positions[:, 1])
         self.n_z = int(self.layout.stations.max()) + 1
         self._cache = None
+        self._moves = self.layout.stations >= 0  # markers that move with a station's z (the TE ones)
+        self._station = np.where(self._moves, self.layout.stations, 0)  # each marker's station
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -75,8 +79,9 @@ class CameraTwin:
 
     def frame(self, z_mm: np.ndarray, alpha_deg: float, t_s: float) -> np.ndarray:
         """One exposure at camera time t_s: centroids (n, m, 2) px, NaN where a marker is not reported."""
-        uv0, mask, duv = self._geometry(z_mm, alpha_deg)
-        uv = uv0 + duv * self.vibration.tip(t_s)
+        z = np.asarray(z_mm, float)
+        uv0, mask, dtip, dz, z0 = self._geometry(z, alpha_deg)
+        uv = uv0 + dtip * self.vibration.tip(t_s) + dz * (z - z0)[self._station][None, :, None]
         if self.noise:
             uv = uv + self.noise * self.rng.standard_normal(uv.shape)
         if self.dropout:
@@ -87,18 +92,22 @@ class CameraTwin:
         order = np.argsort(np.where(mask, self.rng.random(mask.shape), 2.0), axis=1)
         return np.take_along_axis(out, order[..., None], axis=1)
 
-    def _geometry(self, z_mm: np.ndarray, alpha_deg: float):
-        """Pixels and mask of the still wing, and their derivative with the vibration's tip displacement.
+    def _geometry(self, z: np.ndarray, alpha_deg: float):
+        """Pixels and mask of the still wing at a linearisation point, with their derivatives by the
+        vibration's tip displacement and by each TE displacement.
 
-        Recomputed only when the shape or the angle move (most frames they do not); the vibration
-        (tenths of a mm) enters linearly, exact to ~1e-6 px."""
-        z = np.asarray(z_mm, float)
+        Recomputed only when the angle moves or the shape leaves a ±Z_LINEAR_MM box around the point
+        (most frames neither happens, even with the shape under control); both enter linearly, exact to
+        ~1e-5 px (the markers move along straight lines in F_B)."""
         c = self._cache
-        if c is None or c[1] != alpha_deg or not np.array_equal(c[0], z):
+        if c is None or c[1] != alpha_deg or np.max(np.abs(z - c[0])) > Z_LINEAR_MM:
             p0 = self.points(z, alpha_deg)
             uv0, mask = self.seen(p0, alpha_deg)
-            uv1, _ = self.rig.project(self.points(z, alpha_deg, TIP_STEP_M), MARGIN_PX)
-            c = self._cache = (z.copy(), alpha_deg, (uv0, mask, (uv1 - uv0) / TIP_STEP_M))
+            uv_tip, _ = self.rig.project(self.points(z, alpha_deg, TIP_STEP_M), MARGIN_PX)
+            uv_z, _ = self.rig.project(self.points(z + Z_STEP_MM, alpha_deg), MARGIN_PX)
+            # each TE marker moves with its own station only; the reference markers do not move with z
+            dz = np.where(self._moves[None, :, None], (uv_z - uv0) / Z_STEP_MM, 0.0)
+            c = self._cache = (z.copy(), alpha_deg, (uv0, mask, (uv_tip - uv0) / TIP_STEP_M, dz, z.copy()))
         return c[2]
 
 

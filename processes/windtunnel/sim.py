@@ -16,7 +16,7 @@ from dsim import Process, Var
 from .plant import DEFAULT_PRESET, Plant, PlantParams
 
 ALPHA_TOL_DEG = 1e-3  # ΔCL ~ 1e-4: a hundredth of a 40 s average's scatter
-Z_TOL_MM = 1e-3
+Z_TOL_MM = 0.01  # ΔCL ~ 5e-4: an eighth of a 40 s average's scatter, and well above the jitter of a servo under control
 _PLANT = {f.name: f.default for f in dataclasses.fields(PlantParams)
           if f.name not in ("table", "dCD0", "dk", "calib_V", "calib_rho")}
 
