@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import importlib
 import json
 import logging
 import signal
@@ -76,6 +77,11 @@ class Process:
     def input_patterns(cls, driver: str = "sim") -> tuple[str, ...]:
         """What this process subscribes to with `driver`."""
         return (*cls.inputs, *(cls.sim_inputs if driver == "sim" else ()))
+
+    @classmethod
+    def driver_module(cls, driver: str):
+        """The module of `driver` beside the process's own module: processes/<p>/<driver>.py."""
+        return importlib.import_module(f"{cls.__module__.rsplit('.', 1)[0]}.{driver}")
 
     @classmethod
     def check_truth(cls) -> None:

@@ -6,7 +6,6 @@ The device is picked by `driver` (a module of this package with a `Device(params
 
 from __future__ import annotations
 
-import importlib
 import math
 
 from dsim import Process, Var
@@ -59,7 +58,7 @@ class Servos(Process):
             raise ValueError(f"theta0_deg = {theta0} must be {N_ACTUATORS} angles within ±theta_max_deg")
 
     def setup(self):
-        self.dev = importlib.import_module(f"{__package__}.{self.driver}").Device(self.p, self.write)
+        self.dev = self.driver_module(self.driver).Device(self.p, self.write)
         self.write("servos.theta", self.dev.step(0.0))
 
     def step(self):

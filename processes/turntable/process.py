@@ -7,7 +7,6 @@ The table angle psi is all the rig knows: the misalignment eps (alpha = psi + ep
 
 from __future__ import annotations
 
-import importlib
 import math
 
 from dsim import Process, Var
@@ -64,7 +63,7 @@ class Turntable(Process):
 
     def setup(self):
         p = self.p
-        self.dev = importlib.import_module(f"{__package__}.{self.driver}").Device(p, self.write)
+        self.dev = self.driver_module(self.driver).Device(p, self.write)
         psi = self.dev.step(0.0)
         self.ref = Reference(psi, psi_min=p["psi_min_deg"], psi_max=p["psi_max_deg"], rate_max=p["psi_rate_max_dps"])
         self.pid = PID(p["kp"], p["ki"], p["kd"], beta=p["beta"], tf=p["tf_s"])

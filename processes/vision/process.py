@@ -13,7 +13,6 @@ current shape, which must be the jig shape, into the new zero.
 
 from __future__ import annotations
 
-import importlib
 import time
 from pathlib import Path
 
@@ -21,10 +20,11 @@ import numpy as np
 
 from dsim import Process, Var
 from processes.cameras.calibration import DEFAULT_PATH, CalibrationError, load
+from processes.wing.geometry import N_ACTUATORS as N_STATIONS
 
 from .reconstruct import Reconstructor
 
-N_STATIONS, N_MARKERS = 12, 15
+N_MARKERS = 15
 
 
 class Vision(Process):
@@ -66,7 +66,7 @@ class Vision(Process):
 
     @classmethod
     def input_patterns(cls, driver: str = "sim") -> tuple[str, ...]:
-        return (*cls.inputs, *_source_module(driver).Source.inputs)
+        return (*cls.inputs, *cls.driver_module(driver).Source.inputs)
 
     @classmethod
     def check_params(cls, p):
@@ -94,7 +94,7 @@ class Vision(Process):
                                  gate_px=p["gate_px"], residual_gate_px=p["residual_gate_px"], refine=p["refine"])
         if p["zero"]:
             self.rec.set_zero(np.asarray(p["zero"], float))
-        self.source = _source_module(self.driver).Source(self)  # a bad source raises here, named
+        self.source = self.driver_module(self.driver).Source(self)  # a bad source raises here, named
         self.skipped = 0
         self.zeroing: list[np.ndarray] | None = None
         self.write("vision.zero", self.rec.zero)
@@ -135,11 +135,6 @@ class Vision(Process):
             self.write("vision.zero", zero)
             self.zeroing = None
 
-
     def teardown(self):
         if hasattr(self.source, "close"):
             self.source.close()
-
-
-def _source_module(driver: str):
-    return importlib.import_module(f"{__package__}.{driver}")

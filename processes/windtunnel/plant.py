@@ -10,7 +10,7 @@ morph-sensitive profile drag. Pure numpy/scipy: no bus.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -129,9 +129,6 @@ class Plant:
             self.dk = fit[1] if p.dk is None else p.dk
         else:
             self.dCD0, self.dk = p.dCD0, p.dk
-
-    def params(self) -> dict:
-        return {**asdict(self.p), "dCD0": self.dCD0, "dk": self.dk}
 
     # --- evaluation
     def _curves(self, z: np.ndarray, V: float, rho: float):
