@@ -87,10 +87,26 @@ def test_identification_needs_excitation_and_rejects_blow_up():
     for _ in range(200):  # inputs with outputs that make no sense: a sign flip and huge jumps
         model.observe(rng.normal(0.0, 1e3, N), np.ones(N, bool))
         model.commit(rng.normal(0.0, 3.0, N))
-    diag = np.diag(model.G[0])
-    assert np.all(diag >= 0.2 * GAIN) and np.all(diag <= 4.0 * GAIN)
-    assert np.linalg.cond(model.G[0]) < 100
+    static = model.G.sum(axis=0)
+    assert np.all(np.diag(static) >= 0.5 * GAIN - 1e-12) and np.all(np.diag(static) <= 2.0 * GAIN + 1e-12)
+    assert np.linalg.cond(static) < 100
     assert np.all(np.isfinite(model.G)) and model.covariance_trace() <= 1.0 + 1e-9
+
+
+def test_forecast_over_the_horizon_is_free_response_plus_static_gain():
+    n, G0, G1 = 3, np.diag([0.3, 0.2, 0.25]), np.diag([0.1, 0.15, 0.05])
+    model = IncrementalModel(n, 0.4, na=0, nb=2, delay=1)
+    model.G = np.stack([G0, G1])
+    past = np.array([1.0, -2.0, 0.5])  # Δu[t-1], still on its way
+    model.commit(past)
+    s, B = model.forecast(1 + 2)
+    np.testing.assert_allclose(B, G0 + G1)  # Δu[t] has acted in full by t + d + nb
+    np.testing.assert_allclose(s, (G0 + G1) @ past)
+    s1, B1 = model.forecast()
+    np.testing.assert_allclose(B1, G0)  # one sample past the delay: the first tap only
+    np.testing.assert_allclose(s1, (G0 + G1) @ past)  # Δu[t-1] acts at t+1 and t+2: both inside
+    with pytest.raises(ValueError, match="horizon"):
+        model.forecast(1)
 
 
 def test_inversion_drives_error_to_zero_on_known_plant():
@@ -219,3 +235,46 @@ def test_adaptive_recovers_after_plant_change_feedforward_does_not(change):
         errs[name] = worst
     assert errs["adaptive"] < 0.1
     assert errs["feedforward"] > 0.2
+
+
+@pytest.mark.parametrize("play", [1.0, 2.0])
+def test_feedforward_sweep_measures_the_play(play):
+    ff = wind_off_map(twin(backlash_deg=play))
+    assert abs(ff.backlash - play) < 0.1
+
+
+def test_backlash_inverse_crosses_the_play_at_once():
+    """Reversing steps on a twin with a 2° play: inverting the play measured wind-off tracks better than
+    leaving it to the feedback, and never rattles the linkage where the reference holds still."""
+    ff = wind_off_map(twin(backlash_deg=2.0))
+    rms = {}
+    for b in (0.0, ff.backlash):
+        ctrl, plant, errs = Adaptive(ff.slope(), backlash_deg=b), twin(backlash_deg=2.0), []
+        ctrl.reset(np.zeros(N))
+        for level in (3.0, -3.0, 2.0, -2.0, 3.0):
+            errs.append(close_loop(ctrl, plant, np.full(N, level), 0.4))
+        rms[b] = float(np.sqrt(np.mean(np.square(errs))))
+        flips = ctrl.side.copy()
+        close_loop(ctrl, plant, np.full(N, 3.0), 0.5)
+        assert np.all(ctrl.side == flips)  # held still: the side of the play stays
+    assert rms[ff.backlash] < 0.5 * rms[0.0]
+
+
+def test_feedforward_map_file_round_trip_and_refusals(tmp_path):
+    from processes.control.process import Control
+
+    ff = wind_off_map(twin())
+    path = tmp_path / "map.npz"
+    ff.save(str(path))
+    back = Feedforward.load(str(path))
+    np.testing.assert_array_equal(back.table, ff.table)
+    assert back.backlash == ff.backlash
+    params = dict(Control.params, mode="feedforward", feedforward_map=str(path))
+    Control.check_params(params)  # a good map is taken
+    assert isinstance(Control.params["backlash_deg"], float)
+    np.savez(tmp_path / "bad.npz", theta_grid=np.linspace(-25, 25, 5), z_table=np.zeros((5, 7)))
+    with pytest.raises(ValueError, match=r"z_table be \(k, 12\)"):
+        Control.check_params(dict(params, feedforward_map=str(tmp_path / "bad.npz")))
+    np.savez(tmp_path / "empty.npz", z_table=np.zeros((5, 12)))
+    with pytest.raises(ValueError, match="theta_grid"):
+        Control.check_params(dict(params, mode="adaptive", feedforward_map=str(tmp_path / "empty.npz")))

@@ -11,7 +11,8 @@ cl_i = 2π(alpha + alpha_gust) + CL_PER_MM·z_i (so it changes with alpha and wi
 alpha_gust Ornstein–Uhlenbeck gusts. The magnitude (≈1 mm of TE at cl = 1) is an assumption of this bench,
 not a measured figure. The controllers run at 60 Hz:
 - feedforward: the θ→z map swept once wind-off on the same twin, then inverted (the paper's baseline);
-- PID: one per actuator; adaptive: incremental model + dynamic inversion, its gains' prior from that map.
+- PID: one per actuator (its gains tuned on seed 1 for the hold error, as the adaptive's lam was);
+- adaptive: incremental model + dynamic inversion, its gains' prior and the play it inverts from that map.
 Reference: 5 mm steps (uniform, and the inner half of the span alone) held 2 s, then optimiser-like
 Chebyshev shapes (processes/wing/shape.py z_of_u, peaks 4–9 mm) held 2.5 s, alpha changing with each.
 The tracking error is truth z - z_ref over every 3 kHz substep and station; settling is the time after a
@@ -187,12 +188,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="one line of JSON")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--save-map", metavar="NPZ", help="also save the wind-off θ→z map of the servo twin here "
+                    "(the control process's feedforward_map)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     say("feedforward map: wind-off sweep")
     ff = feedforward_map(args.seed)
+    if args.save_map:
+        ff.save(args.save_map)
+        say(f"map saved to {args.save_map} (play {ff.backlash:.2f}°)")
     segs = references(args.seed)
-    controllers: dict[str, ShapeController] = {"feedforward": ff, "pid": PID(), "adaptive": Adaptive(ff.slope())}
+    controllers: dict[str, ShapeController] = {"feedforward": ff, "pid": PID(),
+                                               "adaptive": Adaptive(ff.slope(), backlash_deg=ff.backlash)}
     results, changed = {}, {}
     for name, ctrl in controllers.items():
         say(f"closed loop: {name}")

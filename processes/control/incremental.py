@@ -21,10 +21,12 @@ Each station is then an independent recursive least squares (RLS) with exponenti
 - no update without excitation (input regressor norm below `min_excitation`) or with an outlier residual,
   so forgetting never inflates the covariance while the loop sits still;
 - the covariance trace is capped (`trace_max`), so a long excited stretch cannot make it huge either;
-- an update is rejected, keeping the last good row, unless the own input gain stays within `gain_range`
-  of the prior, the own FIR g_{i,i,0} dominates its later taps (Rouché: no zero outside the unit circle,
-  so inverting it is stable), the row of G_0 stays diagonally dominant (Gershgorin: G_0 is never
-  singular) and Σ|f| <= f_max (a stable output history).
+- an update is rejected, keeping the last good row, unless the own static gain Σ_k g_{i,i,k} stays
+  within `gain_range` of the prior (a servo does not halve or double in a run; a play the inversion does
+  not cancel would otherwise be learnt as a collapsing gain), the own FIR g_{i,i,0} dominates its later
+  taps (Rouché: no zero outside the unit circle, so inverting it is stable), the row of the static gain
+  Σ_k G_k stays diagonally dominant (Gershgorin: the matrix the inversion solves is never singular) and
+  Σ|f| <= f_max (a stable output history).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ class IncrementalModel:
 
     def __init__(self, n: int, g0: ArrayLike, *, na: int = 1, nb: int = 3, delay: int = 1, band: int = 1,
                  forgetting: float = 0.98, p0_g: float = 0.05, p0_f: float = 0.01, min_excitation: float = 1.0,
-                 max_residual: float = 3.0, trace_max: float = 1.0, gain_range: tuple[float, float] = (0.2, 4.0),
+                 max_residual: float = 3.0, trace_max: float = 1.0, gain_range: tuple[float, float] = (0.5, 2.0),
                  f_max: float = 0.9) -> None:
         if not (n > 0 and na >= 0 and nb >= 1 and delay >= 0 and band >= 0 and 0 < forgetting <= 1):
             raise ValueError("need n > 0, na >= 0, nb >= 1, delay >= 0, band >= 0, 0 < forgetting <= 1")
@@ -79,14 +81,15 @@ class IncrementalModel:
         return np.concatenate([self.dy_hist[:, i], lagged[:, self.cols[i]].ravel()])
 
     def _acceptable(self, i: int, th: np.ndarray) -> bool:
-        """The blow-up guard of the module docstring: stable F, bounded own gain, invertible G_0 row."""
+        """The blow-up guard of the module docstring: stable F, bounded own gain, minimum-phase own FIR,
+        diagonally dominant static row."""
         g = th[self.na:].reshape(self.nb, len(self.cols[i]))
         own = self.cols[i] == i
-        b0 = float(g[0, own][0])
+        static = g.sum(axis=0)
         return bool(np.sum(np.abs(th[:self.na])) <= self.f_max
-                    and self.gain_lo[i] <= b0 <= self.gain_hi[i]
-                    and b0 > np.sum(np.abs(g[1:, own]))
-                    and b0 > np.sum(np.abs(g[0, ~own])))
+                    and self.gain_lo[i] <= float(static[own][0]) <= self.gain_hi[i]
+                    and float(g[0, own][0]) > np.sum(np.abs(g[1:, own]))
+                    and float(static[own][0]) > np.sum(np.abs(static[~own])))
 
     def observe(self, y: ArrayLike, valid: ArrayLike) -> None:
         """Take the outputs y[t] (mm) with their validity: identify on Δy[t] where it is real, then shift it in.
@@ -133,26 +136,33 @@ class IncrementalModel:
         """Shift in the input increment Δu[t] (deg) actually applied at this sample (after any limits)."""
         self.du_hist = np.vstack([np.asarray(du, float), self.du_hist[:-1]])
 
-    def forecast(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The model run d + 1 samples ahead from now, with Δu[t] still free.
+    def forecast(self, horizon: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The model run h samples ahead from now (default h = d + 1), with Δu[t] still free and the
+        inputs after it zero.
 
-        Returns (s, a, B): s = Σ_{q=1..d} Δŷ[t+q], the output change already on its way, and
-        Δŷ[t+d+1] = a + B Δu[t], B = G_0 the input matrix the inversion uses."""
-        dyh = self.dy_hist.copy()
-        shift = np.zeros(self.n)
-        for q in range(1, self.delay + 2):
-            # Δu[t+q-1-d-k] is du_hist[d+k-q]; index -1 is Δu[t] itself, only at q = d+1, k = 0
-            dy = np.zeros(self.n)
+        Returns (s, B): ŷ[t+h] = y[t] + s + B Δu[t]; s is the free response (the output change already on
+        its way from past inputs and the output history), B the input matrix of Δu[t] over the horizon:
+        G_0 at h = d + 1, Σ_k G_k (the static gain) at h = d + nb when F = 0."""
+        h = self.delay + 1 if horizon is None else int(horizon)
+        if h < self.delay + 1:
+            raise ValueError(f"horizon {h} is shorter than the delay + 1 ({self.delay + 1}): Δu[t] acts later")
+        free, forced = self.dy_hist.copy(), np.zeros((self.na, self.n, self.n))
+        s, B = np.zeros(self.n), np.zeros((self.n, self.n))
+        for q in range(1, h + 1):
+            # Δu[t+q-1-d-k] is du_hist[d+k-q]; lag -1 is Δu[t] itself (tap k = q-d-1), later inputs are zero
+            dy, dB = np.zeros(self.n), np.zeros((self.n, self.n))
             for k in range(self.nb):
                 lag = self.delay + k - q
                 if lag >= 0:
                     dy += self.G[k] @ self.du_hist[lag]
+                elif lag == -1:
+                    dB += self.G[k]
             if self.na:
-                dy += np.sum(self.F * dyh, axis=0)
-                dyh = np.vstack([dy, dyh[:-1]])
-            if q <= self.delay:
-                shift += dy
-        return shift, dy, self.G[0].copy()
+                dy += np.sum(self.F * free, axis=0)
+                dB += np.einsum("ki,kij->ij", self.F, forced)
+                free, forced = np.vstack([dy, free[:-1]]), np.concatenate([dB[None], forced[:-1]])
+            s, B = s + dy, B + dB
+        return s, B
 
     def covariance_trace(self) -> float:
         """The largest row covariance trace: how uncertain the least certain station is."""

@@ -33,7 +33,10 @@ class Control(Process):
         "theta_max_deg": 25.0,  # the servo limit (paper §V-A)
         "stale_s": 0.1,  # vision older than this: hold the command
         "g0_mm_per_deg": 0.45,  # adaptive: the prior own gain dz/dθ (26 mm linkage: 26·π/180)
-        "feedforward_map": "",  # feedforward: an .npz with theta_grid (k,) deg and z_table (k, 12) mm, wind off
+        "backlash_deg": 1.0,  # adaptive: the linkage's play to invert (the servo twin's; 0: off)
+        # the wind-off θ→z map (.npz of Feedforward.save: theta_grid, z_table, backlash_deg): needed by
+        # feedforward; given to adaptive, its slope and loop width replace g0_mm_per_deg and backlash_deg
+        "feedforward_map": "",
     }
     outputs = (
         Var("control.theta_cmd", shape=(N_ACTUATORS,), unit="deg", limits=(-25.0, 25.0),
@@ -52,6 +55,10 @@ class Control(Process):
         if p["mode"] == "feedforward" and not Path(p["feedforward_map"]).is_file():
             raise ValueError(f"mode feedforward needs feedforward_map, the wind-off θ→z map (.npz); "
                              f"{p['feedforward_map']!r} is not a file")
+        if p["feedforward_map"]:
+            shape.Feedforward.load(p["feedforward_map"])  # refuses a missing or malformed map at load
+        if not 0 <= p["backlash_deg"] <= 5:
+            raise ValueError(f"backlash_deg = {p['backlash_deg']} must be in 0..5")
         if not 0.05 <= p["g0_mm_per_deg"] <= 5:
             raise ValueError(f"g0_mm_per_deg = {p['g0_mm_per_deg']} must be in 0.05..5")
         if not 0 < p["z_max_mm"] <= 20:
@@ -74,12 +81,14 @@ class Control(Process):
 
     def _controller(self) -> shape.ShapeController:
         p, lim = self.p, self.p["theta_max_deg"]
+        ff = shape.Feedforward.load(p["feedforward_map"], theta_max=lim) if p["feedforward_map"] else None
         if p["mode"] == "adaptive":
-            return shape.Adaptive(np.full(N_ACTUATORS, p["g0_mm_per_deg"]), theta_max=lim)
+            g0, play = (ff.slope(), ff.backlash) if ff else (np.full(N_ACTUATORS, p["g0_mm_per_deg"]),
+                                                          p["backlash_deg"])
+            return shape.Adaptive(g0, backlash_deg=play, theta_max=lim)
         if p["mode"] == "pid":
             return shape.PID(theta_max=lim)
-        with np.load(p["feedforward_map"]) as m:
-            return shape.Feedforward(m["theta_grid"], m["z_table"], theta_max=lim)
+        return ff
 
     def step(self):
         self._take_reference()
