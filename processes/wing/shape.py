@@ -16,3 +16,19 @@ def z_of_u(u: np.ndarray, y: np.ndarray | None = None, span: float = SPAN_M) -> 
     y = actuator_y(span) if y is None else np.asarray(y, float)
     basis = chebyshev.chebvander(2.0 * y / span - 1.0, np.shape(u)[-1] - 1)  # (len(y), q)
     return np.asarray(u, float) @ basis.T
+
+
+def u_of_z(z: np.ndarray, y: np.ndarray | None = None, span: float = SPAN_M, q: int = 5) -> np.ndarray:
+    """Virtual inputs u (..., q) whose shape (eq. 2) fits TE displacements z (..., len(y)) best in least squares.
+
+    The inverse of `z_of_u` on its range (exact for z = z_of_u(u)); otherwise the projection of z onto the
+    q Chebyshev shapes. z may be a batch (n, len(y)) and gives (n, q)."""
+    if q < 1:
+        raise ValueError(f"q must be >= 1, got {q}")
+    z = np.asarray(z, float)
+    basis = z_of_u(np.eye(q), y, span)  # (q, len(y)): z = u @ basis
+    if q > basis.shape[1]:
+        raise ValueError(f"q = {q} virtual inputs are not identifiable from {basis.shape[1]} stations")
+    if z.shape[-1:] != basis.shape[1:]:
+        raise ValueError(f"z has {z.shape[-1:]} stations, expected {basis.shape[1]}")
+    return z @ np.linalg.pinv(basis)

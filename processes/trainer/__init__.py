@@ -1,0 +1,1 @@
+"""The onboard model (paper §III-D): two Gaussian RBF networks, their replay buffer and on-line training."""

@@ -1,0 +1,221 @@
+"""Gaussian RBF networks (paper eq. 10) trained on-line by Adagrad (eq. 11): the onboard model of §III-D.
+
+y_m(x) = b_m + Σ_{j in net m} w_j exp(-||x - μ_j||² / (2 σ_j²)), one network per output (CL: 500
+neurons, CD: 940, paper §VI-B). Choices:
+- Inputs are cube coordinates x ∈ [-1, 1]^dim (`Domain.normalise`): the caller normalises, because the
+  optimiser's CMA-ES already works in the cube and so evaluates without a round trip.
+- Targets are standardised per output, ((y - mean) / scale), with mean and scale fixed from the first
+  `train` call's data and frozen afterwards (re-fitting them would change what the weights mean): one
+  lr = 0.01 then suits CL (~0…1) and CD (~0.02…0.1) alike. The training loss is the sum over outputs
+  of the MSE of standardised targets, so the networks still train independently.
+- Radii are trained as s = log σ: σ > 0 always, and Adagrad's steps (~lr at first) are relative.
+- Initialisation (seeded): centres a Latin hypercube over the cube per network, σ the neuron spacing
+  (2^dim / n)^(1/dim), weights and biases zero (the first prediction is the first data's mean). On
+  lifting-line data (165 samples, 40 iterations) this σ gave validation NRMSE 2.7% (CL), 2.4% (CD) of
+  the output range, near the paper's Table II; 3× wider helps CL (1.8%) but hurts CD (4.9%).
+- Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
+  so prediction and training take one fused pass: one matrix product for all squared distances,
+  one exp, one product with the block weight matrix (n_neurons, n_out).
+- Adagrad's accumulator G is kept across `train` calls, so the effective lr diminishes over the
+  experiment as in the paper. Each call shuffles with a Generator seeded by (seed, call index): the
+  whole state is arrays plus two integers, which `to_arrays` / `from_arrays` round-trip exactly.
+float64 throughout: float32 breaks the optimiser's 1e-6 stop rule (DESIGN §6).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from itertools import pairwise
+
+import numpy as np
+
+GROUPS = ("centres", "log_sigma", "weights", "bias")  # the parameter groups, in the flat vector's order
+
+
+class OnboardModel:
+    """One Gaussian RBF network per output (eq. 10), evaluated and trained by Adagrad (eq. 11) as one."""
+
+    def __init__(self, sizes: Sequence[int] = (500, 940), dim: int = 6, *, lr: float = 0.01,
+                 eps: float = 1e-8, seed: int = 0) -> None:
+        self.sizes = tuple(int(n) for n in sizes)
+        if not self.sizes or min(self.sizes) < 1 or dim < 1 or lr <= 0 or eps <= 0:
+            raise ValueError(f"bad model: sizes {sizes}, dim {dim}, lr {lr}, eps {eps}")
+        self.dim, self.lr, self.eps, self.seed = dim, float(lr), float(eps), int(seed)
+        self.calls = 0  # train calls so far: fixes the standardisation and seeds each call's shuffling
+        self.owner = np.repeat(np.arange(self.n_out), self.sizes)  # neuron j belongs to output owner[j]
+        n = self.n_neurons
+        self._theta = np.zeros(n * dim + 2 * n + self.n_out)  # [centres, log σ, w, b], see `_split`
+        self._G = np.zeros_like(self._theta)  # Adagrad's running sum of squared gradients (eq. 11)
+        self.y_mean = np.zeros(self.n_out)
+        self.y_scale = np.ones(self.n_out)
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # see `_evaluator`
+        rng = np.random.default_rng(self.seed)
+        mu, s, _, _ = self._split(self._theta)
+        for start, stop in self._blocks():
+            k = stop - start
+            strata = rng.permuted(np.tile(np.arange(k), (dim, 1)), axis=1).T  # one stratum per coordinate
+            mu[start:stop] = 2.0 * (strata + rng.random((k, dim))) / k - 1.0
+            s[start:stop] = np.log(2.0 / k ** (1.0 / dim))  # spacing of k points in the cube's volume 2^dim
+
+    @property
+    def n_out(self) -> int:
+        return len(self.sizes)
+
+    @property
+    def n_neurons(self) -> int:
+        return sum(self.sizes)
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The parameter groups of eq. 10 as read-only views: centres (N, dim), log_sigma, weights (N,), bias."""
+        views = {name: a.view() for name, a in zip(GROUPS, self._split(self._theta))}
+        for a in views.values():
+            a.flags.writeable = False  # changes go through train / from_arrays, which refresh `_evaluator`
+        return views
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """(…, n_out) outputs (eq. 10) at cube points x (…, dim), both networks in one fused pass."""
+        x = np.asarray(x, float)
+        if x.ndim == 0 or x.shape[-1] != self.dim:
+            raise ValueError(f"x must have shape (..., {self.dim}), got {x.shape}")
+        coef, w_out, b_out = self._evaluator()
+        phi = self._exponent(x.reshape(-1, self.dim), coef)
+        np.exp(phi, out=phi)
+        return (phi @ w_out + b_out).reshape(x.shape[:-1] + (self.n_out,))
+
+    def rmse(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(n_out,) root mean square error of the predictions at x against targets y (n, n_out)."""
+        x, y = self._check_data(x, y)
+        return np.sqrt(np.mean((self.predict(x) - y) ** 2, axis=0))
+
+    def train(self, x: np.ndarray, y: np.ndarray, *, epochs: int = 25, batch_size: int = 32) -> None:
+        """Adagrad (eq. 11) on the MSE over mini-batches of x (n, dim), y (n, n_out): one experiment iteration.
+
+        Each epoch is one shuffled pass; the last mini-batch holds the remainder (paper §VI-B).
+        """
+        x, y = self._check_data(x, y)
+        if epochs < 1 or batch_size < 1:
+            raise ValueError(f"epochs {epochs} and batch_size {batch_size} must be >= 1")
+        if self.calls == 0:
+            self.y_mean = y.mean(axis=0)
+            std = y.std(axis=0)
+            self.y_scale = np.where(std > 0, std, 1.0)  # one sample (or constant targets): unit scale
+        t = (y - self.y_mean) / self.y_scale
+        rng = np.random.default_rng((self.seed, self.calls))
+        for _ in range(epochs):
+            order = rng.permutation(len(x))
+            for start in range(0, len(x), batch_size):
+                batch = order[start:start + batch_size]
+                _, g = self._loss_grad(x[batch], t[batch])
+                self._G += g * g
+                self._theta -= self.lr * g / np.sqrt(self._G + self.eps)
+        self.calls += 1
+        self._cache = None
+
+    def loss_and_gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[float, dict[str, np.ndarray]]:
+        """The training loss at x, y (sum over outputs of the standardised MSE) and its gradient per group."""
+        x, y = self._check_data(x, y)
+        loss, g = self._loss_grad(x, (y - self.y_mean) / self.y_scale)
+        return loss, {name: a.copy() for name, a in zip(GROUPS, self._split(g))}
+
+    def network(self, m: int) -> OnboardModel:
+        """Output m's network alone, as a one-output model (a copy, training state included)."""
+        start, stop = self._blocks()[m]
+        d = self.to_arrays()
+        for name in GROUPS[:3]:
+            d[name], d["G_" + name] = d[name][start:stop], d["G_" + name][start:stop]
+        for name in ("bias", "G_bias", "y_mean", "y_scale"):
+            d[name] = d[name][m:m + 1]
+        d["sizes"] = d["sizes"][m:m + 1]
+        return self.from_arrays(d)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The whole state as named arrays (copies), for publishing; `from_arrays` rebuilds it exactly."""
+        d = {name: a.copy() for name, a in zip(GROUPS, self._split(self._theta))}
+        d |= {"G_" + name: a.copy() for name, a in zip(GROUPS, self._split(self._G))}
+        return d | {"sizes": np.array(self.sizes), "y_mean": self.y_mean.copy(), "y_scale": self.y_scale.copy(),
+                    "lr_eps": np.array([self.lr, self.eps]), "seed_calls": np.array([self.seed, self.calls])}
+
+    @classmethod
+    def from_arrays(cls, d: dict[str, np.ndarray]) -> OnboardModel:
+        """The model `to_arrays` described: same predictions, same continued training."""
+        (lr, eps), (seed, calls) = d["lr_eps"], d["seed_calls"]
+        model = cls(d["sizes"].tolist(), np.shape(d["centres"])[1], lr=lr, eps=eps, seed=seed)
+        state = dict(zip(GROUPS, model._split(model._theta)))
+        state |= {"G_" + name: a for name, a in zip(GROUPS, model._split(model._G))}
+        state |= {"y_mean": model.y_mean, "y_scale": model.y_scale}
+        for key, dst in state.items():
+            if np.shape(d[key]) != dst.shape:
+                raise ValueError(f"{key} has shape {np.shape(d[key])}, expected {dst.shape}")
+            dst[...] = d[key]
+        model.calls = int(calls)
+        return model
+
+    def _blocks(self) -> list[tuple[int, int]]:
+        ends = np.cumsum((0,) + self.sizes).tolist()
+        return list(pairwise(ends))
+
+    def _split(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Views (centres (N, dim), log σ (N,), w (N,), b (n_out,)) into a flat parameter-shaped vector."""
+        n, nd = self.n_neurons, self.n_neurons * self.dim
+        return flat[:nd].reshape(n, self.dim), flat[nd:nd + n], flat[nd + n:nd + 2 * n], flat[nd + 2 * n:]
+
+    def _block_weights(self) -> np.ndarray:
+        """(N, n_out): w_j in column owner[j], zero elsewhere, so one product sums each network apart."""
+        wb = np.zeros((self.n_neurons, self.n_out))
+        wb[np.arange(self.n_neurons), self.owner] = self._split(self._theta)[2]
+        return wb
+
+    def _coefficients(self) -> np.ndarray:
+        """(dim + 2, N) [μ/σ², -1/(2σ²), -||μ||²/(2σ²)]ᵀ: `_exponent`'s right-hand factor."""
+        mu, s, _, _ = self._split(self._theta)
+        half_inv = 0.5 * np.exp(-2.0 * s)  # 1 / (2σ²)
+        return np.vstack((mu.T * (2.0 * half_inv), -half_inv, -half_inv * np.einsum("ij,ij->i", mu, mu)))
+
+    def _evaluator(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`predict`'s coefficients, output weights (N, n_out) and offsets with the standardisation folded in.
+
+        They depend on the parameters only, so they are cached until train / from_arrays change those.
+        """
+        if self._cache is None:
+            bias = self._split(self._theta)[3]
+            self._cache = (self._coefficients(), self._block_weights() * self.y_scale,
+                           bias * self.y_scale + self.y_mean)
+        return self._cache
+
+    @staticmethod
+    def _exponent(x: np.ndarray, coef: np.ndarray) -> np.ndarray:
+        """(n, N) -||x_i - μ_j||² / (2 σ_j²) of eq. 10 by one matrix product.
+
+        ||x||² + ||μ||² - 2 x·μ with the 1/(2σ²) folded in: [x, ||x||², 1] @ `_coefficients()`.
+        """
+        return np.column_stack((x, np.einsum("ij,ij->i", x, x), np.ones(len(x)))) @ coef
+
+    def _loss_grad(self, x: np.ndarray, t: np.ndarray) -> tuple[float, np.ndarray]:
+        """Loss Σ_m mean_i (ŷ_im - t_im)² on standardised targets t, and its flat gradient (analytic)."""
+        mu, s, _, b = self._split(self._theta)
+        e = self._exponent(x, self._coefficients())
+        phi = np.exp(e)
+        wb = self._block_weights()
+        r = phi @ wb + b - t  # (B, n_out) residuals
+        dy = (2.0 / len(x)) * r  # dL/dŷ
+        c = phi * (dy @ wb.T)  # dL/de_ij: through w_j φ_ij into output owner[j]
+        g_mu = np.exp(-2.0 * s)[:, None] * (c.T @ x - mu * c.sum(axis=0)[:, None])  # de/dμ = (x - μ)/σ²
+        g_s = -2.0 * np.einsum("ij,ij->j", c, e)  # de/ds = ||x - μ||²/σ² = -2e
+        g_w = (dy.T @ phi)[self.owner, np.arange(self.n_neurons)]
+        return float(np.sum(np.mean(r * r, axis=0))), np.concatenate((g_mu.ravel(), g_s, g_w, dy.sum(axis=0)))
+
+    def _check_data(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"x must have shape (n, {self.dim}), got {x.shape}")
+        if y.ndim != 2 or y.shape[1] != self.n_out:
+            raise ValueError(f"y must have shape (n, {self.n_out}), got {y.shape}")
+        if len(x) != len(y):
+            raise ValueError(f"x has {len(x)} samples but y has {len(y)}")
+        if len(x) == 0:
+            raise ValueError("no samples")
+        for name, a in (("x", x), ("y", y)):
+            bad = np.flatnonzero(~np.isfinite(a).all(axis=1))
+            if bad.size:
+                raise ValueError(f"{name} has NaN/inf in sample(s) {bad[:10].tolist()}")
+        return x, y

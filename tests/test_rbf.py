@@ -1,0 +1,186 @@
+"""The onboard model's RBF networks (paper eq. 10) and their Adagrad training (eq. 11)."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from processes.optimiser.domain import Domain
+from processes.trainer.rbf import GROUPS, OnboardModel
+
+
+def perturbed(sizes=(3, 4), dim=3, seed=1) -> OnboardModel:
+    """A small model with random (nonzero) weights, bias and standardisation, so every gradient is alive."""
+    rng = np.random.default_rng(seed)
+    d = OnboardModel(sizes, dim, seed=seed).to_arrays()
+    d["log_sigma"] += rng.normal(0.0, 0.2, d["log_sigma"].shape)
+    d["weights"] = rng.normal(0.0, 1.0, d["weights"].shape)
+    d["bias"] = rng.normal(0.0, 1.0, d["bias"].shape)
+    d["y_mean"], d["y_scale"] = rng.normal(0.0, 1.0, len(sizes)), rng.uniform(0.05, 2.0, len(sizes))
+    return OnboardModel.from_arrays(d)
+
+
+def eq10(model: OnboardModel, x: np.ndarray) -> np.ndarray:
+    """Each network by itself, neuron by neuron, straight from eq. 10 (and the standardisation)."""
+    p = model.parameters()
+    sigma = np.exp(p["log_sigma"])
+    y = np.tile(p["bias"], (len(x), 1))
+    for j, m in enumerate(model.owner):
+        y[:, m] += p["weights"][j] * np.exp(-np.sum((x - p["centres"][j]) ** 2, axis=1) / (2 * sigma[j] ** 2))
+    return y * model.y_scale + model.y_mean
+
+
+def polar(xn: np.ndarray) -> np.ndarray:
+    """A smooth wing-like (CL, CD) of physical (alpha, u): CL ~0…1 linear in alpha, CD ~0.02…0.1 quadratic."""
+    x = Domain().physical(xn)
+    a, u = x[:, 0], x[:, 1:]
+    cl = 0.06 * (a + 6.0) + 0.006 * (u[:, 0] + 0.5 * u[:, 1])
+    cd = 0.02 + 0.07 * cl**2 + 1e-4 * (u[:, 2] ** 2 + u[:, 3] * u[:, 4])
+    return np.column_stack((cl, cd))
+
+
+def test_gradients_match_central_differences():
+    model = perturbed()
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(-1, 1, (9, model.dim)), rng.normal(0.0, 1.0, (9, model.n_out))
+    _, grad = model.loss_and_gradient(x, y)
+    h = 1e-6
+    for name in GROUPS:
+        assert np.any(grad[name] != 0.0), name
+        fd = np.zeros_like(grad[name])
+        for i in np.ndindex(fd.shape):
+            loss = []
+            for step in (h, -h):
+                d = model.to_arrays()
+                d[name][i] += step
+                loss.append(OnboardModel.from_arrays(d).loss_and_gradient(x, y)[0])
+            fd[i] = (loss[0] - loss[1]) / (2 * h)
+        np.testing.assert_allclose(grad[name], fd, rtol=1e-6, atol=1e-8, err_msg=name)
+
+
+def test_fused_evaluation_equals_the_networks_apart():
+    rng = np.random.default_rng(3)
+    small = perturbed(sizes=(5, 8), dim=6)
+    x = rng.uniform(-1, 1, (20, 6))
+    np.testing.assert_allclose(small.predict(x), eq10(small, x), rtol=1e-12, atol=1e-12)
+    big = perturbed(sizes=(500, 940), dim=6)
+    x = rng.uniform(-1, 1, (150, 6))
+    fused = big.predict(x)
+    assert fused.shape == (150, 2) and fused.dtype == np.float64
+    for m in range(2):
+        alone = big.network(m)
+        assert alone.sizes == (big.sizes[m],)
+        np.testing.assert_allclose(alone.predict(x)[:, 0], fused[:, m], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(big.predict(x[7]), fused[7], rtol=1e-12, atol=1e-12)  # one point: (n_out,)
+
+
+def test_training_both_at_once_equals_training_each():
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-1, 1, (45, 6))
+    y = polar(x)
+    pair = OnboardModel((20, 30), seed=5)
+    alone = [pair.network(0), pair.network(1)]
+    for _ in range(2):
+        pair.train(x, y)
+        for m, net in enumerate(alone):
+            net.train(x, y[:, m:m + 1])
+    for m, net in enumerate(alone):
+        split = pair.network(m).to_arrays()
+        for key, a in net.to_arrays().items():
+            np.testing.assert_allclose(split[key], a, rtol=1e-10, atol=1e-13, err_msg=key)
+
+
+def test_training_learns_a_smooth_function_and_generalises():
+    rng = np.random.default_rng(6)
+    x, x_val = rng.uniform(-1, 1, (165, 6)), rng.uniform(-1, 1, (400, 6))
+    y, y_val = polar(x), polar(x_val)
+    width = np.ptp(y_val, axis=0)  # NRMSE as the paper's Table II
+    model = OnboardModel(seed=0)
+    before = model.rmse(x_val, y_val) / width
+    for _ in range(10):
+        model.train(x, y)
+    train, val = model.rmse(x, y) / width, model.rmse(x_val, y_val) / width
+    assert np.all(train < 0.06), train
+    assert np.all(val < 0.12), val
+    assert np.all(val < 0.25 * before), (val, before)
+
+
+def test_adagrad_state_accumulates_across_calls():
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1, 1, (40, 6))
+    y = polar(x)
+    model = OnboardModel((10, 15))
+    model.train(x, y, epochs=3)
+    first = model.to_arrays()
+    model.train(x, y, epochs=3)
+    second = model.to_arrays()
+    assert model.calls == 2
+    for name in GROUPS:
+        g1, g2 = first["G_" + name], second["G_" + name]
+        assert np.all(g1 > 0) and np.all(g2 >= g1) and np.sum(g2) > np.sum(g1), name
+    forgetful = dict(first, **{"G_" + name: np.zeros_like(first["G_" + name]) for name in GROUPS})
+    restarted = OnboardModel.from_arrays(forgetful)
+    restarted.train(x, y, epochs=3)  # the same call with a fresh accumulator moves further
+    step_kept = np.abs(second["weights"] - first["weights"]).sum()
+    step_fresh = np.abs(restarted.to_arrays()["weights"] - first["weights"]).sum()
+    assert step_fresh > 1.5 * step_kept
+
+
+def test_serialisation_round_trips_exactly():
+    rng = np.random.default_rng(8)
+    x, xq = rng.uniform(-1, 1, (50, 6)), rng.uniform(-1, 1, (30, 6))
+    y = polar(x)
+    model = OnboardModel((12, 18), seed=3)
+    model.predict(xq)  # fill the evaluation cache, which training must refresh
+    model.train(x, y, epochs=4)
+    blob = io.BytesIO()
+    np.savez(blob, **model.to_arrays())  # as a trainer would publish it
+    blob.seek(0)
+    with np.load(blob) as f:
+        copy = OnboardModel.from_arrays(dict(f))
+    np.testing.assert_array_equal(copy.predict(xq), model.predict(xq))
+    for m in (model, copy):
+        m.train(x, y, epochs=4)
+    np.testing.assert_array_equal(copy.predict(xq), model.predict(xq))
+    a, b = model.to_arrays(), copy.to_arrays()
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    a["weights"][:] = 0.0  # to_arrays hands out copies
+    assert np.any(model.parameters()["weights"] != 0.0)
+
+
+def test_bad_inputs_raise_naming_the_problem():
+    model = OnboardModel((4, 5))
+    x, y = np.zeros((6, 6)), np.zeros((6, 2))
+    with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 6\), got \(6, 5\)"):
+        model.predict(np.zeros((6, 5)))
+    with pytest.raises(ValueError, match=r"x must have shape \(n, 6\), got \(6,\)"):
+        model.train(np.zeros(6), y)
+    with pytest.raises(ValueError, match=r"y must have shape \(n, 2\), got \(6,\)"):
+        model.train(x, np.zeros(6))
+    with pytest.raises(ValueError, match="x has 6 samples but y has 5"):
+        model.train(x, np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="no samples"):
+        model.rmse(np.zeros((0, 6)), np.zeros((0, 2)))
+    bad = x.copy()
+    bad[4, 2] = np.nan
+    with pytest.raises(ValueError, match=r"x has NaN/inf in sample\(s\) \[4\]"):
+        model.train(bad, y)
+    bad = y.copy()
+    bad[[1, 3], 0] = np.inf
+    with pytest.raises(ValueError, match=r"y has NaN/inf in sample\(s\) \[1, 3\]"):
+        model.train(x, bad)
+    with pytest.raises(ValueError, match="epochs 0"):
+        model.train(x, y, epochs=0)
+    assert model.calls == 0  # nothing was trained by the rejected calls
+    with pytest.raises(ValueError, match="bad model"):
+        OnboardModel((4, 0))
+    d = model.to_arrays()
+    d["bias"] = np.zeros(3)
+    with pytest.raises(ValueError, match=r"bias has shape \(3,\), expected \(2,\)"):
+        OnboardModel.from_arrays(d)
+    with pytest.raises(ValueError, match="read-only"):
+        model.parameters()["centres"][0, 0] = 1.0
