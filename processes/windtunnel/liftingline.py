@@ -78,23 +78,34 @@ class LiftingLine:
         J = np.zeros((n + 1, n + 1)) if trim else np.zeros((n, n))
         if trim:
             J[n, :n] = w
-        for it in range(1, max_iter + 1):
+        def residual(G: np.ndarray, d: float) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
             ai = self.A @ G
             cl, slope = law(alpha_geo + d - ai)
-            r = G - self._half_c * cl
-            rc = (w @ G - CL_target) if trim else 0.0
+            return G - self._half_c * cl, (w @ G - CL_target) if trim else 0.0, ai, cl, slope
+
+        r, rc, ai, cl, slope = residual(G, d)
+        for it in range(1, max_iter + 1):
             if np.max(np.abs(r)) < tol * scale and abs(rc) < tol:
                 return Solution(G, ai, alpha_geo + d - ai, cl, it, d)
-            # Newton; past stall the slope turns negative, where a positive floor keeps the step a descent
-            k = self._half_c * np.maximum(slope, 0.02)
+            # Newton on the exact Jacobian (the slope turns negative past stall; the Newton step is still a
+            # descent direction of |r|², which the backtracking below needs)
+            k = self._half_c * slope
             J[:n, :n] = self.A * k[:, None]
             J[np.arange(n), np.arange(n)] += 1.0
             if trim:
                 J[:n, n] = -k
                 step = np.linalg.solve(J, np.append(r, rc))
-                G, d = G - step[:n], d - float(step[n])
+                dG, dd = step[:n], float(step[n])
             else:
-                G = G - np.linalg.solve(J, r)
+                dG, dd = np.linalg.solve(J, r), 0.0
+            # backtracking: near stall the floored slope makes full steps overshoot and cycle
+            norm = np.linalg.norm(np.append(r, rc))
+            for t in (1.0, 0.5, 0.25, 0.125, 0.0625):
+                trial = residual(G - t * dG, d - t * dd)
+                if np.linalg.norm(np.append(trial[0], trial[1])) < norm:
+                    break
+            G, d = G - t * dG, d - t * dd
+            r, rc, ai, cl, slope = trial
         raise LiftingLineError(f"no convergence in {max_iter} iterations (residual {np.max(np.abs(r)):.2e} m)")
 
     def coefficients(self, sol: Solution) -> tuple[float, float]:
