@@ -34,11 +34,15 @@ hosts:
         module: processes.vision
         driver: sim
       # --- control
-      control:               # opt.z_ref (the jig, until the optimiser writes one), vision.z -> control.theta_cmd
+      control:               # opt.z_ref, vision.z -> control.theta_cmd (the jig until the optimiser commands)
         module: processes.control
         params: {mode: adaptive}
-      # --- the job: until the optimiser lands (issue 6), a jig-shape angle sweep
-      sweep:
-        module: processes.demo.sweep
-        job: true            # the session ends when this process ends
-        params: {angles: [-6.0, -3.0, 0.0, 3.0, 6.0], settle_s: 1.5, average_s: 3.0}
+      # --- the experiment (paper §III, Table I): the test matrix through the rig, Algorithm 1
+      trainer:               # opt.sample -> the onboard model (two RBF networks), retrained on each sample
+        module: processes.trainer
+      recorder:              # the experiment's variables to runs/<id>/recording.mcap
+        module: processes.recorder
+      optimiser:             # runs the matrix; writes runs/<id>/ with report.md, summary.json, figures
+        module: processes.optimiser
+        job: true            # the session ends when the experiment does
+        params: {matrix: matrices/quick.yaml}   # matrices/paper.yaml: the paper's full protocol

@@ -61,7 +61,10 @@ class Launcher:
     def _start(self, child: Child) -> None:
         conf = child.conf
         cmd = [sys.executable, "-u", "-m", "dsim.run", str(self.cfg.path), conf.name]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # one BLAS thread per process: processes are many and cores few, and a second thread of a small
+        # product only waits for the first (p95 of 150 RBF evaluations: 0.45 ms with one, 6-24 ms with two)
+        env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+               **os.environ, "PYTHONUNBUFFERED": "1"}
         child.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
                                        start_new_session=True)
         t = threading.Thread(target=self._pump, args=(conf.name, child.popen.stdout), daemon=True)

@@ -237,7 +237,7 @@ def test_misalignment_fails_loudly():
 
 
 def test_wander_is_always_feasible_and_inside_its_bounds():
-    d = Domain()
+    d = Domain(alpha=(-6.0, 10.0))
     for seed in range(60):
         x = wander(d, 20, seed, order="spread" if seed % 2 else "tour")
         assert x.shape == (20, 6) and np.all(d.feasible(x, tol=0.0))

@@ -17,7 +17,7 @@ from processes.wing.shape import z_of_u
 
 @dataclass(frozen=True)
 class Domain:
-    alpha: tuple[float, float] = (-6.0, 10.0)  # deg: covers CL 0 … 1 of the jig wing
+    alpha: tuple[float, float] = (-6.0, 8.0)  # deg: CL 0 … 1.3 of the jig wing, short of stall
     u: tuple[float, float] = (-10.0, 10.0)  # mm per Chebyshev input: |T_k| <= 1, so any |z| <= 10 fits
     q: int = 5  # virtual inputs (paper §III-A)
     z_max: float = 10.0  # mm, the TE limit (paper §V-C)

@@ -104,6 +104,8 @@ class LiftingLine:
                 trial = residual(G - t * dG, d - t * dd)
                 if np.linalg.norm(np.append(trial[0], trial[1])) < norm:
                     break
+            else:  # no descent along Newton's direction (a fold past stall): give up rather than wander off
+                raise LiftingLineError(f"Newton stalled after {it} iterations (residual {np.max(np.abs(r)):.2e} m)")
             G, d = G - t * dG, d - t * dd
             r, rc, ai, cl, slope = trial
         raise LiftingLineError(f"no convergence in {max_iter} iterations (residual {np.max(np.abs(r)):.2e} m)")

@@ -151,6 +151,24 @@ class Plant:
             raise TrimError(f"CL {CLt} needs alpha {r.alpha:.2f} deg, outside {TRIM_RANGE[0]}..{TRIM_RANGE[1]}")
         return r
 
+    def _continuation(self, alpha: float, curves) -> Solution:
+        """Past stall Newton from rest can wander off: march alpha from the attached range (|alpha| <= 4°)
+        to the asked one, each solution the warm start of the next, halving the step where one fails."""
+        a = float(np.clip(alpha, -4.0, 4.0))
+        sol = self.ll.solve(np.full(self.ll.n, a), curves.lift, None, max_iter=200)
+        step = 0.5 * np.sign(alpha - a)
+        while a != alpha:
+            nxt = min(a + step, alpha) if step > 0 else max(a + step, alpha)
+            try:
+                sol, a = self.ll.solve(np.full(self.ll.n, nxt), curves.lift, sol.G, max_iter=100), nxt
+                step *= 1.5 if abs(step) < 1.0 else 1.0
+            except (LiftingLineError, np.linalg.LinAlgError):
+                step *= 0.5
+                if abs(step) < 1e-3:
+                    raise LiftingLineError(f"no solution at alpha {alpha:.3f} deg: the continuation stalled "
+                                           f"at {a:.3f} deg") from None
+        return sol
+
     def _run(self, alpha: float, z, V, rho, CLt: float | None) -> Aero:
         z = np.asarray(z, float).reshape(len(self.y_act))
         curves = self._curves(z, float(V), float(rho))
@@ -161,9 +179,9 @@ class Plant:
             try:  # a far warm start: from rest
                 sol = self.ll.solve(geo, curves.lift, None, max_iter=200, CL_target=CLt)
             except (LiftingLineError, np.linalg.LinAlgError) as exc:
-                if CLt is None:
-                    raise
-                raise TrimError(f"CL {CLt} not reached: {exc}") from exc
+                if CLt is not None:
+                    raise TrimError(f"CL {CLt} not reached: {exc}") from exc
+                sol = self._continuation(alpha, curves)
         self._G = sol.G
         alpha += sol.offset
         CL, CDi = self.ll.coefficients(sol)

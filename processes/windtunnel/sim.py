@@ -13,6 +13,7 @@ import numpy as np
 
 from dsim import Process, Var
 
+from .liftingline import LiftingLineError
 from .plant import DEFAULT_PRESET, Plant, PlantParams
 
 ALPHA_TOL_DEG = 1e-3  # ΔCL ~ 1e-4: a hundredth of a 40 s average's scatter
@@ -72,8 +73,15 @@ class WindTunnel(Process):
         if z is None or alpha is None or V is None or rho is None:
             return  # waiting for the servos, the table and the tunnel
         if self._changed(z, alpha, V, rho):
-            r = self.plant.evaluate(alpha, z, V, rho)
-            self._key, self._target = (np.array(z, float), alpha, V, rho), np.array([r.CL, r.CD, r.Cm])
+            try:
+                r = self.plant.evaluate(alpha, z, V, rho)
+                self._key, self._target = (np.array(z, float), alpha, V, rho), np.array([r.CL, r.CD, r.Cm])
+            except LiftingLineError as exc:
+                # deep in stall with a morphed shape the lifting line has no solution (a fold of its
+                # branch): the forces keep their last value, and it is said, rather than the twin dying
+                self.last_error = f"no aerodynamics at alpha {alpha:.2f} deg with this shape: {exc}"
+                if self._target is None:
+                    return
         lag = 1.0 - np.exp(-dt / self.p["tau_s"]) if self.p["tau_s"] > 0 else 1.0
         self.coef = self._target.copy() if self.coef is None else self.coef + lag * (self._target - self.coef)
         a = np.exp(-dt / self.p["unsteady_tau_s"]) if self.p["unsteady_tau_s"] > 0 else 0.0

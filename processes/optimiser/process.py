@@ -1,0 +1,323 @@
+"""The optimiser process: runs the test matrix (paper Table I) through the rig, as Algorithm 1.
+
+Each sample: command opt.psi_ref = alpha - eps and opt.z_ref = z(u); wait until the turntable has
+settled at it and the shape controller has taken the shape, then `settle_s` more for the flow; average
+balance.F over `average_s` (every 1 kHz sample, with a batch-means standard error); reduce to CL, CD
+with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the trainer. Phases:
+- baseline: a jig-shape sweep of table angles;
+- misalignment: Algorithm 2 on that sweep gives eps; the sweep is reduced again with it and its
+  samples inside the domain go to the trainer;
+- wandering: space-filling pseudo-random (alpha, u) within the box and the TE limit;
+- optimisation: for each sample, the newest model that has learnt every sample so far is searched by
+  CMA-ES (search.py) for the CLt, and its best (alpha, u) is measured.
+The run's record goes to `runs/<id>/` (samples.jsonl, baseline.json, misalignment.json, training.jsonl,
+model.npz, run.json) and, at the end, its report (report.py). The optimiser never reads truth.*.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from dsim import Process, Var
+from processes.trainer.rbf import OnboardModel
+from processes.wing.geometry import CHORD_M, N_ACTUATORS, SPAN_M
+
+from .domain import Domain
+from .matrix import Matrix, Phase, load_matrix
+from .misalignment import estimate_misalignment
+from .reduction import RunningMean, coefficients, dynamic_pressure
+from .search import search
+from .wander import wander
+
+SAMPLE_FIELDS = ("alpha", "u1", "u2", "u3", "u4", "u5", "CL", "CD")
+
+
+class Optimiser(Process):
+    rate = None
+    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho",
+              "vision.z", "control.z_ref", "control.status", "trainer.model", "trainer.trained_on",
+              "trainer.figures")
+    params = {
+        "matrix": "matrices/quick.yaml",  # the test matrix (relative paths: from the working directory)
+        "runs_dir": "runs",  # runs/<id>/ gets the record and the report
+        "area_m2": SPAN_M * CHORD_M,  # the half wing's reference area S
+        "alpha_range": list(Domain.alpha),  # the domain: alpha (deg) ...
+        "u_range": list(Domain.u),  # ... and each virtual input (mm)
+        "z_max_mm": 10.0,  # the TE limit
+        "timeout_s": 60.0,  # longest wait for the table, the shape or a model
+        "report": True,  # write report.md and the figures at the end
+        "seed": 0,  # CMA-ES
+    }
+    outputs = (
+        Var("opt.psi_ref", unit="deg", limits=(-20.0, 20.0), description="table angle reference: alpha - eps"),
+        Var("opt.z_ref", shape=(N_ACTUATORS,), unit="mm", limits=(-10.0, 10.0),
+            description="TE displacement reference at the actuators: z(u), eq. 2"),
+        Var("opt.u", shape=(5,), unit="mm", description="virtual shape inputs of the sample"),
+        Var("opt.alpha", unit="deg", nonfinite=True, description="commanded angle of attack (NaN in the sweep)"),
+        Var("opt.phase", "str", description="baseline, misalignment, wandering, optimisation or done"),
+        Var("opt.iteration", "int64", description="samples measured so far"),
+        Var("opt.CLt", nonfinite=True, description="target lift coefficient (NaN outside optimisation)"),
+        Var("opt.eps", unit="deg", description="turntable misalignment estimate (Algorithm 2)"),
+        Var("opt.sample", shape=(len(SAMPLE_FIELDS),), kind="stream",
+            description="a measured sample for the trainer: " + ", ".join(SAMPLE_FIELDS)),
+        Var("opt.prediction", shape=(2,), nonfinite=True, description="the model's CL, CD at the commanded point"),
+        Var("opt.progress", "str", description="JSON: phase, sample i of n, ETA, last CL and CD"),
+        Var("opt.run_dir", "str", description="the run's directory: its record, report and recording"),
+    )
+
+    @classmethod
+    def check_params(cls, p):
+        load_matrix(p["matrix"])  # a matrix error names the phase and key
+        Domain(tuple(p["alpha_range"]), tuple(p["u_range"]), 5, float(p["z_max_mm"]))
+        for key in ("area_m2", "timeout_s"):
+            if not p[key] > 0:
+                raise ValueError(f"{key} = {p[key]} must be > 0")
+
+    def setup(self):
+        p = self.p
+        self.matrix: Matrix = load_matrix(p["matrix"])
+        self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]), 5, float(p["z_max_mm"]))
+        self.eps = 0.0
+        self.count = 0  # samples measured
+        self.sent = 0  # samples given to the trainer
+        self.samples: list[dict] = []
+        self.model: OnboardModel | None = None
+        self._model_seq = self._rmse_seq = None
+        self._trained_on = -1
+        self.t0 = time.monotonic()
+        run_id = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
+        self.dir = Path(p["runs_dir"]) / run_id
+        self.dir.mkdir(parents=True, exist_ok=False)
+        self._dump("run.json", {"id": run_id, "started": datetime.now(timezone.utc).isoformat(),
+                                "matrix": self.matrix.source, "session": self.bus.session_name,
+                                "domain": {"alpha": list(self.domain.alpha), "u": list(self.domain.u),
+                                           "q": self.domain.q, "z_max": self.domain.z_max},
+                                "area_m2": p["area_m2"]})
+        self.write("opt.run_dir", str(self.dir))
+        self.write("opt.eps", 0.0)
+        self.write("opt.CLt", math.nan)
+        self.say(f"run {run_id}: {self.matrix.name}, {self.matrix.samples} samples, record in {self.dir}")
+
+    # --- the experiment
+    def run(self):
+        for phase in self.matrix.phases:
+            if not self.running:
+                return
+            self.write("opt.phase", phase.kind)
+            self.write("opt.CLt", phase.CLt if phase.CLt is not None else math.nan)
+            getattr(self, f"_{phase.kind}")(phase)
+        if not self.running:
+            return
+        self.write("opt.phase", "done")
+        self.bus.end_step()
+        self._finish()
+
+    def _baseline(self, phase: Phase) -> None:
+        for psi in phase.psi:
+            if not self._sample(phase, psi, np.zeros(5), alpha_cmd=None):
+                return
+
+    def _misalignment(self, phase: Phase) -> None:
+        jig = [s for s in self.samples if s["phase"] == "baseline"]
+        F = np.array([s["F"] for s in jig])
+        q = np.array([s["q"] for s in jig])
+        est = estimate_misalignment(np.array([s["psi"] for s in jig]), F[:, 0], F[:, 1], q, self.p["area_m2"],
+                                    phase.alpha0_theory)
+        self.eps = float(est.eps)
+        self.write("opt.eps", self.eps)
+        self._dump("misalignment.json", {"eps": self.eps, "iterations": est.iterations, "alpha0": est.alpha0,
+                                         "slope": est.slope, "residual": est.residual,
+                                         "alpha0_theory": phase.alpha0_theory})
+        points = []
+        for s in jig:  # reduced again with the estimate; the ones inside the domain are training data
+            alpha = s["psi"] + self.eps
+            CL, CD = coefficients(s["F"][0], s["F"][1], alpha, s["q"], self.p["area_m2"])
+            points.append({"psi": s["psi"], "alpha": alpha, "CL": float(CL), "CD": float(CD)})
+            if self.domain.alpha[0] <= alpha <= self.domain.alpha[1]:
+                self._teach(np.r_[alpha, np.zeros(5)], CL, CD)
+        self._dump("baseline.json", {"eps": self.eps, "points": points})
+        self.say(f"misalignment: eps = {self.eps:+.3f} deg ({est.iterations} iterations, "
+                 f"zero-lift alpha {est.alpha0:+.3f} deg)")
+
+    def _wandering(self, phase: Phase) -> None:
+        bounds = None if phase.bounds is None else (np.array([b[0] for b in phase.bounds]),
+                                                     np.array([b[1] for b in phase.bounds]))
+        here = np.r_[self.value("table.psi", 0.0) + self.eps, np.zeros(5)]
+        X = wander(self.domain, phase.samples, phase.seed, bounds=bounds, fraction=phase.fraction,
+                   start=np.clip(here, self.domain.lo, self.domain.hi))
+        for x in X:
+            if not self._sample(phase, x[0] - self.eps, x[1:], alpha_cmd=x[0]):
+                return
+
+    def _optimisation(self, phase: Phase) -> None:
+        for k in range(phase.samples):
+            model = self._newest_model()
+            if model is None:
+                return
+            res = search(lambda X: model.predict(self.domain.normalise(X)), phase.CLt, self.domain,
+                         seed=self.p["seed"] + self.count)
+            self.write("opt.prediction", np.array([res.CL, res.CD]))
+            if not self._sample(phase, res.alpha - self.eps, res.u, alpha_cmd=res.alpha,
+                                prediction=(res.CL, res.CD), search_s=res.seconds):
+                return
+
+    # --- one sample
+    def _sample(self, phase: Phase, psi_ref: float, u: np.ndarray, alpha_cmd: float | None,
+                prediction: tuple[float, float] | None = None, search_s: float | None = None) -> bool:
+        t_start = time.monotonic()
+        u = np.asarray(u, float)
+        z_ref = np.clip(u @ self.domain.B, -self.domain.z_max, self.domain.z_max)
+        self.bus.write_many({"opt.psi_ref": float(psi_ref), "opt.z_ref": z_ref, "opt.u": u,
+                             "opt.alpha": math.nan if alpha_cmd is None else float(alpha_cmd)})
+        self.bus.end_step()
+        if not (self._until(lambda: self._table_at(psi_ref) and self._shape_at(z_ref),
+                            f"the table at {psi_ref:+.3f} deg and the shape taken")
+                and self.sleep(phase.settle_s)):
+            return False
+        forces, z_sum, n_z, psi_sum, V_sum, rho_sum, n = RunningMean(3), np.zeros(N_ACTUATORS), 0, 0.0, 0.0, 0.0, 0
+        self.take("balance.F")  # what came before the window
+        end = time.monotonic() + phase.average_s
+        while time.monotonic() < end:
+            if not self.sleep(min(0.1, max(0.0, end - time.monotonic()))):
+                return False
+            block = [s.value for s in self.take("balance.F")]
+            if block:
+                forces.add(np.array(block))
+            z = self.value("vision.z")
+            if z is not None and np.all(np.isfinite(z)):
+                z_sum, n_z = z_sum + z, n_z + 1
+            psi_sum, V_sum, rho_sum, n = (psi_sum + self.value("table.psi"), V_sum + self.value("tunnel.V"),
+                                          rho_sum + self.value("tunnel.rho"), n + 1)
+        if forces.n < 2:
+            raise RuntimeError(f"no balance.F samples in {phase.average_s} s: is the balance running?")
+        F, F_se = forces.mean, forces.stderr
+        psi, V, rho = psi_sum / n, V_sum / n, rho_sum / n
+        alpha, q = psi + self.eps, float(dynamic_pressure(V, rho))
+        CL, CD = (float(c) for c in coefficients(F[0], F[1], alpha, q, self.p["area_m2"]))
+        a, qS = math.radians(alpha), q * self.p["area_m2"]
+        CL_se = math.hypot(math.sin(a) * F_se[0], math.cos(a) * F_se[1]) / qS  # linearised: F -> (L, D)
+        CD_se = math.hypot(math.cos(a) * F_se[0], math.sin(a) * F_se[1]) / qS
+        record = {"i": self.count, "phase": phase.kind,
+                  "phase_index": sum(s["phase"] == phase.kind for s in self.samples), "CLt": phase.CLt,
+                  "psi_ref": float(psi_ref), "alpha_cmd": alpha_cmd, "u_cmd": u.tolist(), "z_ref": z_ref.tolist(),
+                  "psi": psi, "eps": self.eps, "alpha": alpha, "F": F.tolist(), "F_se": F_se.tolist(), "V": V,
+                  "rho": rho, "q": q, "CL": CL, "CD": CD, "CL_se": CL_se, "CD_se": CD_se,
+                  "z_meas": (z_sum / n_z).tolist() if n_z else None,
+                  "prediction": list(prediction) if prediction else None,
+                  "model_version": self._model_seq, "search_s": search_s, "t": time.time(),
+                  "duration_s": time.monotonic() - t_start}
+        self.samples.append(record)
+        with open(self.dir / "samples.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        self.count += 1
+        if phase.kind != "baseline":  # the sweep is taught once eps is known (misalignment)
+            self._teach(np.r_[alpha, u], CL, CD)
+        self._progress(phase, record)
+        return True
+
+    def _table_at(self, psi_ref: float) -> bool:
+        target = self.value("table.target")
+        return target is not None and abs(target - psi_ref) <= 1e-6 and bool(self.value("table.settled"))
+
+    def _shape_at(self, z_ref: np.ndarray) -> bool:
+        z, status = self.value("control.z_ref"), self.value("control.status") or ""
+        return z is not None and np.allclose(z, z_ref, atol=1e-9) and status.startswith("tracking")
+
+    def _until(self, ready, what: str) -> bool:
+        """Wait (bounded) until ready(); False when stopping; TimeoutError names what did not happen."""
+        end = time.monotonic() + self.p["timeout_s"]
+        while self.running:
+            self._note_training()
+            if ready():
+                return True
+            if time.monotonic() > end:
+                raise TimeoutError(f"waited {self.p['timeout_s']:g} s for {what}: table.target "
+                                   f"{self.value('table.target')}, table.settled {self.value('table.settled')}, "
+                                   f"control.status {self.value('control.status')!r}")
+            self.sleep(0.02)
+        return False
+
+    # --- the trainer
+    def _teach(self, x: np.ndarray, CL: float, CD: float) -> None:
+        self.write("opt.sample", np.r_[x, CL, CD])
+        self.bus.end_step()
+        self.sent += 1
+
+    def _newest_model(self) -> OnboardModel | None:
+        """The newest model that has learnt every sample sent so far (Algorithm 1: retrain, then search)."""
+        if not self._until(lambda: self._load_model() >= self.sent,
+                           f"a model trained on all {self.sent} samples (is the trainer running?)"):
+            return None
+        return self.model
+
+    def _load_model(self) -> int:
+        """Take a new trainer.model blob if there is one; the samples the model in hand has learnt (-1: none)."""
+        s = self.read("trainer.model")
+        if s is not None and s.seq != self._model_seq:
+            with np.load(io.BytesIO(s.value)) as blob:
+                arrays = dict(blob)
+            self._model_seq = s.seq
+            domain = (tuple(arrays.pop("domain_alpha")), tuple(arrays.pop("domain_u")))
+            if domain != (self.domain.alpha, self.domain.u):
+                raise ValueError(f"trainer.model normalises over alpha {domain[0]}, u {domain[1]}, this optimiser "
+                                 f"over {self.domain.alpha}, {self.domain.u}: give both the same ranges")
+            self._trained_on = int(arrays.pop("trained_on"))
+            self.model = OnboardModel.from_arrays(arrays)
+        return self._trained_on
+
+    def _note_training(self) -> None:
+        """Keep the trainer's figures of each new model (training.jsonl)."""
+        s = self.read("trainer.figures")
+        if s is None or s.seq == self._rmse_seq:
+            return
+        self._rmse_seq = s.seq
+        fig = json.loads(s.value)
+        with open(self.dir / "training.jsonl", "a") as f:
+            f.write(json.dumps({"version": s.seq, "trained_on": fig["trained_on"], "buffer_size": fig["samples"],
+                                "n_train": fig["train"], "n_val": fig["validation"], "rmse_train": fig["rmse_train"],
+                                "rmse_val": fig["rmse_val"], "seconds": fig["seconds"], "t": time.time()}) + "\n")
+
+    # --- record and progress
+    def _progress(self, phase: Phase, s: dict) -> None:
+        done, total = self.count, self.matrix.samples
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / done * (total - done) if done else math.nan
+        info = {"phase": phase.kind, "i": done, "n": total, "eta_s": round(eta, 1), "CL": round(s["CL"], 4),
+                "CD": round(s["CD"], 5)}
+        self.write("opt.iteration", done)
+        self.write("opt.progress", json.dumps(info))
+        self.bus.end_step()
+        pred = "" if s["prediction"] is None else f"  (model {s['prediction'][0]:.3f} / {s['prediction'][1]:.5f})"
+        self.say(f"{phase.kind:12s} {done:3d}/{total}  ETA {int(eta // 60)}m{int(eta % 60):02d}s  "
+                 f"alpha {s['alpha']:+6.2f}  CL {s['CL']:+.4f} ± {s['CL_se']:.4f}  CD {s['CD']:.5f}{pred}")
+
+    def _finish(self) -> None:
+        if self.sent:  # the final model has learnt the last sample too
+            self._newest_model()
+        self._note_training()
+        s = self.read("trainer.model")
+        if s is not None:
+            (self.dir / "model.npz").write_bytes(s.value)
+        summary = {}
+        if self.p["report"]:
+            from .report import write_report
+            summary = write_report(self.dir)
+        self.say(f"done in {time.monotonic() - self.t0:.0f} s: {self.dir}"
+                 + (f" (report: {self.dir / 'report.md'})" if summary else ""))
+
+    def _dump(self, name: str, data: dict) -> None:
+        (self.dir / name).write_text(json.dumps(data, indent=1) + "\n")
+
+    def say(self, text: str) -> None:
+        print(f"optimiser: {text}", flush=True)
+
+
+PROCESS = Optimiser

@@ -1,0 +1,89 @@
+"""The trainer process (paper §III-D, Algorithm 1 "retrain"): every `opt.sample` trains the onboard model.
+
+Each sample enters the replay buffer; from `min_samples` on, the two RBF networks train one iteration
+(25 epochs of Adagrad, mini-batch 32) on the buffer's training fold (a fixed 25 % is kept for
+validation). The model goes out as a versioned blob `trainer.model`: an .npz of
+`OnboardModel.to_arrays()` plus `trained_on`, the number of samples it has learnt (so a reader knows
+which samples a version includes whatever order the blob and the state frames arrive in), and the
+domain it normalises over (`domain_alpha`, `domain_u`: a reader on another domain must refuse it).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+
+import numpy as np
+
+from dsim import Process, Var
+from processes.optimiser.domain import Domain
+from processes.optimiser.offline import Trainer as Core
+
+
+class Trainer(Process):
+    rate = None
+    inputs = ("opt.sample",)
+    params = {
+        "sizes": [500, 940],  # neurons of the CL and CD networks (paper §VI-B)
+        "validation_fraction": 0.25,
+        "min_samples": 10,  # the first training waits for this many samples
+        "capacity": 1000,  # replay buffer size (coverage replacement beyond it)
+        "seed": 0,
+        "alpha_range": list(Domain.alpha),  # the domain the networks normalise over: as the optimiser's
+        "u_range": list(Domain.u),
+    }
+    outputs = (
+        Var("trainer.model", "bytes", kind="blob", description=".npz: OnboardModel.to_arrays() and trained_on"),
+        Var("trainer.trained_on", "int64", description="samples the newest model has learnt"),
+        Var("trainer.rmse", shape=(4,), nonfinite=True,
+            description="RMSE of CL, CD on the training fold, then on the validation fold (NaN: none yet)"),
+        Var("trainer.buffer_size", "int64", description="samples in the replay buffer"),
+        Var("trainer.train_s", unit="s", description="time of the last training iteration"),
+        Var("trainer.figures", "str", description="JSON of the last iteration: samples, folds, RMSE, seconds"),
+    )
+
+    @classmethod
+    def check_params(cls, p):
+        sizes = p["sizes"]
+        if not (isinstance(sizes, list) and len(sizes) == 2 and all(isinstance(n, int) and n >= 1 for n in sizes)):
+            raise ValueError(f"sizes = {sizes!r} must be two neuron counts (CL, CD)")
+        if not 0 <= p["validation_fraction"] < 1:
+            raise ValueError(f"validation_fraction = {p['validation_fraction']} must be in [0, 1)")
+        if not (isinstance(p["min_samples"], int) and 1 <= p["min_samples"] <= p["capacity"]):
+            raise ValueError(f"min_samples = {p['min_samples']} must be an integer in 1..capacity")
+        Domain(tuple(p["alpha_range"]), tuple(p["u_range"]))
+
+    def setup(self):
+        p = self.p
+        self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]))
+        self.core = Core(self.domain, tuple(p["sizes"]), p["seed"], p["validation_fraction"], p["min_samples"],
+                         p["capacity"])
+        self.seen = 0
+
+    def step(self):
+        for s in self.take("opt.sample"):
+            x, y = s.value[:self.domain.dim], s.value[self.domain.dim:]
+            try:
+                t = time.perf_counter()
+                figures = self.core.add(x, y)
+            except ValueError as exc:  # a bad sample is refused, the model and buffer stay as they were
+                self.last_error = f"opt.sample #{s.seq} refused: {exc}"
+                continue
+            self.seen += 1
+            self.write("trainer.buffer_size", len(self.core.buffer))
+            if figures is None:
+                continue
+            seconds = time.perf_counter() - t
+            blob = io.BytesIO()
+            np.savez(blob, trained_on=np.int64(self.seen), domain_alpha=np.array(self.domain.alpha),
+                     domain_u=np.array(self.domain.u), **self.core.model.to_arrays())
+            val = figures["rmse_val"] or [math.nan, math.nan]
+            self.bus.write_many({"trainer.model": blob.getvalue(), "trainer.trained_on": self.seen,
+                                 "trainer.rmse": np.r_[figures["rmse_train"], val], "trainer.train_s": seconds,
+                                 "trainer.figures": json.dumps({**figures, "trained_on": self.seen,
+                                                                "seconds": round(seconds, 4)})})
+
+
+PROCESS = Trainer

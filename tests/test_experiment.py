@@ -1,0 +1,81 @@
+"""The experiment (paper Table I, Algorithm 1) through the real processes: a tiny test matrix on the whole
+simulated rig, the trainer and the optimiser as the job. Its own module, so that it never overlaps the
+module-scoped rig of test_rig.py on a 2-core machine."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from processes.optimiser.matrix import MatrixError, parse_matrix
+from tests.test_rig import TWINS
+
+TINY = """\
+name: tiny
+settle_s: 0.2
+average_s: 0.4
+phases:
+  - baseline: {psi: [-8, -6, -4, -2, 0, 2]}
+  - misalignment: {alpha0_theory: -6.246}
+  - wandering: {samples: 8, seed: 3, fraction: 0.5}
+  - optimisation: {CLt: 0.5, samples: 2}
+"""
+
+
+def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    runs = tmp_path / "runs"
+    u = up(TWINS.rstrip(" ") + f"""\
+    vision: {{module: processes.vision}}
+    control: {{module: processes.control}}
+    trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
+    optimiser:
+      module: processes.optimiser
+      job: true
+      params: {{matrix: {tmp_path / 'tiny.yaml'}, runs_dir: {runs}}}
+    """, session="exptest")
+    assert u.proc.wait(timeout=180) == 0, u.output()
+    (run,) = runs.iterdir()
+    samples = [json.loads(line) for line in (run / "samples.jsonl").read_text().splitlines()]
+    assert [s["phase"] for s in samples] == ["baseline"] * 6 + ["wandering"] * 8 + ["optimisation"] * 2
+    eps = json.loads((run / "misalignment.json").read_text())["eps"]
+    assert abs(eps - 1.6) < 0.3  # the turntable twin's hidden eps_true, from 6 points of 0.4 s
+    for s in samples[6:]:  # commanded through eps: the table went to alpha - eps
+        assert s["psi_ref"] == pytest.approx(s["alpha_cmd"] - eps)
+        assert np.max(np.abs(s["z_ref"])) <= 10.0
+        # the shape is realised, up to an end station that a steep shape drives to its servo's 25°
+        assert s["z_meas"] is not None and np.median(np.abs(np.subtract(s["z_meas"], s["z_ref"]))) < 0.2
+    opt = samples[-2:]
+    assert all(s["prediction"] is not None and s["model_version"] is not None for s in opt)
+    assert all(abs(s["CL"] - 0.5) < 0.3 for s in opt)  # a model of 14 samples aims roughly
+    training = [json.loads(line) for line in (run / "training.jsonl").read_text().splitlines()]
+    taught = sum(-6.0 <= s["psi"] + eps <= 8.0 for s in samples[:6]) + 8 + 2  # the sweep inside the domain
+    assert training and training[-1]["trained_on"] == taught  # the final model has learnt every sample
+    for name in ("report.md", "summary.json", "model.npz", "baseline.json", "fig12_polar.png"):
+        assert (run / name).stat().st_size > 0, name
+    assert "optimiser: done" in u.output()
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"phases": []}, "phases must be a non-empty list"),
+    ({"phases": [{"misalignment": {}}]}, "a baseline must come first"),
+    ({"phases": [{"baseline": {"psi": [30]}}]}, r"phase 1: psi\[\] = 30"),
+    ({"phases": [{"wandering": {"samples": 0}}]}, "phase 1: samples = 0"),
+    ({"phases": [{"optimisation": {"CLt": 0.5}}]}, "phase 1: samples = None"),
+    ({"phases": [{"optimisation": {"CLt": 0.5, "samples": 3, "sigma": 1}}]}, r"unknown keys \['sigma'\]"),
+    ({"phases": [{"wander": {}}]}, "each phase is one of"),
+    ({"phases": [{"baseline": {"psi": [0]}}], "average_s": 0}, "average_s = 0"),
+])
+def test_matrix_errors_name_the_phase_and_key(data, message):
+    with pytest.raises(MatrixError, match=message):
+        parse_matrix(data)
+
+
+def test_matrix_expands_a_sweep_and_counts_samples():
+    m = parse_matrix({"phases": [{"baseline": {"psi": {"from": -18, "to": 10, "step": 2}}},
+                                 {"misalignment": None}, {"wandering": {"samples": 5}},
+                                 {"optimisation": {"CLt": 0.65, "samples": 3, "average_s": 9}}]})
+    assert m.phases[0].psi[0] == -18 and m.phases[0].psi[-1] == 10 and len(m.phases[0].psi) == 15
+    assert m.samples == 15 + 5 + 3 and m.phases[3].average_s == 9 and m.phases[2].average_s == 2.0

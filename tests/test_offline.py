@@ -1,0 +1,132 @@
+"""The online training replayed off-line and its predicted optima (paper §VI-D): core and tools/predict_offline."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dsim.spec import Var
+from processes.optimiser.domain import Domain
+from processes.optimiser.offline import Trainer, physical_predict, predict_optima, replay_training
+from processes.optimiser.wander import wander
+from tools.bench_optimiser import plant_samples
+from tools.predict_offline import main as predict_offline
+from tools.predict_offline import read_recording, read_run, write_run
+
+from .conftest import wait_for
+from .test_rbf import polar
+from .test_recording import Recorder, observer
+
+DOMAIN = Domain()
+SIZES = (40, 60)
+
+
+def synthetic(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """n feasible wandering inputs and a smooth wing-like (CL, CD) of them."""
+    x = wander(DOMAIN, n, seed)
+    return x, polar(DOMAIN.normalise(x))
+
+
+def test_replay_training_trains_once_per_sample_from_min_samples():
+    x, y = synthetic(40)
+    model, buffer, history = replay_training((x, y), DOMAIN, SIZES, seed=3, min_samples=10)
+    assert len(buffer) == 40 and model.calls == len(history) == 40 - 10 + 1
+    assert [h["samples"] for h in history] == list(range(10, 41))
+    assert [h["iteration"] for h in history] == list(range(1, 32))
+    assert all(h["train"] + h["validation"] == h["samples"] for h in history)
+    assert history[-1]["validation"] == 10  # 25% of two blocks of 20 arrivals, exactly
+    assert abs(history[9]["validation"] - 0.25 * history[9]["samples"]) <= 2
+    train, val = buffer.split(0.25)
+    assert np.allclose(history[-1]["rmse_val"], model.rmse(DOMAIN.normalise(buffer.x[val]), buffer.y[val]))
+    assert np.allclose(history[-1]["rmse_train"], model.rmse(DOMAIN.normalise(buffer.x[train]), buffer.y[train]))
+    first, last = np.array(history[0]["rmse_train"]), np.array(history[-1]["rmse_train"])
+    assert np.all(last < first)
+
+
+def test_the_per_sample_trainer_is_replay_training():
+    x, y = synthetic(30)
+    model, buffer, history = replay_training((x, y), DOMAIN, SIZES, seed=5, validation_fraction=0.25)
+    trainer = Trainer(DOMAIN, SIZES, seed=5, validation_fraction=0.25)
+    steps = [trainer.add(xi, yi) for xi, yi in zip(x, y)]
+    assert steps[:9] == [None] * 9 and [s for s in steps if s is not None] == history
+    assert np.array_equal(trainer.buffer.x, buffer.x)
+    a, b = trainer.model.to_arrays(), model.to_arrays()
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_trainer_refuses_a_fold_that_leaves_nothing_to_train():
+    with pytest.raises(ValueError, match="validation_fraction"):
+        Trainer(DOMAIN, SIZES, validation_fraction=1.0)
+
+
+def test_predict_optima_are_feasible_points_of_the_model():
+    x, y = synthetic(40)
+    model, _, _ = replay_training((x, y), DOMAIN, SIZES, seed=3)
+    optima = predict_optima(model, DOMAIN, [0.35, 0.65], seed=2)
+    assert [o["CLt"] for o in optima] == [0.35, 0.65]
+    for o in optima:
+        xo = np.r_[o["alpha"], o["u"]]
+        assert o["feasible"] and DOMAIN.feasible(xo) and np.max(np.abs(o["z"])) <= DOMAIN.z_max + 1e-9
+        assert np.allclose(o["z"], DOMAIN.z(xo))
+        assert np.allclose(physical_predict(model, DOMAIN)(xo[None])[0], [o["CL_hat"], o["CD_hat"]])
+        assert abs(o["CL_hat"] - o["CLt"]) < 0.01 and o["J"] < 0  # eq. 3 peaks sharply at CLt
+
+
+def test_a_run_directory_teaches_the_re_reduced_baseline_then_wandering_and_optimisation(tmp_path, capsys):
+    jig = np.column_stack([[-12.0, -4.0, 0.0, 4.0], np.zeros((4, 5))])  # -12 deg: outside the domain
+    xw, yw = synthetic(24)
+    x = np.vstack([jig, xw])
+    y = np.vstack([polar(DOMAIN.normalise(np.clip(jig, DOMAIN.lo, DOMAIN.hi))), yw])
+    phases = ["baseline"] * 4 + ["wandering"] * 20 + ["optimisation"] * 4
+    write_run(tmp_path, x, y, phases, DOMAIN, eps=1.6)
+    lines = [json.loads(line) for line in (tmp_path / "samples.jsonl").read_text().splitlines()]
+    assert lines[1]["alpha"] == pytest.approx(-5.6) and lines[1]["eps"] == 0.0  # as reduced before eps
+
+    src = read_run(tmp_path)
+    assert src.counts == {"baseline": 3, "wandering": 20, "optimisation": 4, "not taught": 4}
+    assert np.allclose(src.x, x[1:]) and np.allclose(src.y, y[1:])  # baseline.json's, inside the domain
+    assert src.domain == DOMAIN and (src.V, src.rho) == (15.0, 1.225)
+
+    assert predict_offline([str(tmp_path), "--CLt", "0.5", "--sizes", *map(str, SIZES), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["samples"] == 27 and len(out["history"]) == 27 - 10 + 1 and out["truth"] is None
+    assert len(out["optima"]) == 1 and out["optima"][0]["feasible"] and "truth" not in out["optima"][0]
+
+
+def test_plant_data_is_compared_with_the_true_optimum(tmp_path, capsys):
+    x, y, phases = plant_samples(DOMAIN, seed=0)
+    write_run(tmp_path, x[::4], y[::4], phases[::4], DOMAIN)
+    assert predict_offline([str(tmp_path), "--CLt", "0.65", "--preset", "physical", "--sizes", *map(str, SIZES),
+                            "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["truth"]["preset"] == "physical"
+    assert (out["truth"]["V"], out["truth"]["rho"]) == pytest.approx((15.0, 1.225))  # the samples' mean
+    t = out["optima"][0]["truth"]
+    assert t["CD_opt"] < t["CD_jig"] and t["CD"] >= t["CD_opt"] * (1 - 1e-3)  # nothing beats the optimum
+    assert t["CD_error_pct"] == pytest.approx(100 * (t["CD"] / t["CD_opt"] - 1))
+    assert DOMAIN.alpha[0] - 2 < t["alpha"] < DOMAIN.alpha[1] and np.isfinite(t["CL_commanded"])
+
+
+def test_a_recording_gives_its_opt_sample_stream(make_bus, tmp_path, capsys):
+    x, y = synthetic(24)
+    samples = np.column_stack([x, y])
+    opt = make_bus("opt", outputs=[Var("opt.sample", shape=(8,), kind="stream")])
+    opt.write("opt.sample", samples[0])
+    opt.end_step()
+    obs = observer(make_bus, ("opt.*",), ["opt.sample"])
+    rec = Recorder(obs, tmp_path / "run.mcap")
+    for s in samples[1:]:
+        opt.write("opt.sample", s)
+        opt.end_step()
+    wait_for(lambda: np.array_equal(obs.read("opt.sample").value, samples[-1]), 5, what="the last sample")
+    rec.result()
+
+    src = read_recording(tmp_path / "run.mcap")
+    n = len(src.x)
+    assert n in (24, 23)  # the sample from before the recording may be in it
+    assert np.array_equal(np.column_stack([src.x, src.y]), samples[-n:])
+    assert src.domain == DOMAIN and src.V is None and src.counts == {"opt.sample": n}
+    assert predict_offline([str(tmp_path / "run.mcap"), "--CLt", "0.5", "--sizes", *map(str, SIZES), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["optima"][0]["feasible"]

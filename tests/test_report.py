@@ -1,0 +1,257 @@
+"""The run report (paper §VI, Figs. 12–17, Tables II, III) on a synthetic run directory from the plant."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from processes.balance.frame import to_balance
+from processes.optimiser.cost import J
+from processes.optimiser.domain import Domain
+from processes.optimiser.reduction import AREA_M2, JigPolar, coefficients, dynamic_pressure
+from processes.optimiser.report import PAPER_TABLE3, load_run, replay, write_report
+from processes.optimiser.search import search
+from processes.optimiser.wander import wander
+from processes.trainer.buffer import ReplayBuffer
+from processes.trainer.rbf import OnboardModel
+from processes.windtunnel.plant import Plant
+from tools.report import main as report_main
+
+EPS_TRUE, EPS_HAT = 0.30, 0.27  # deg: the table's misalignment and its estimate
+V, RHO = 15.0, 1.225
+Q = float(dynamic_pressure(V, RHO))
+PSI = np.arange(-18.0, 10.1, 2.0)
+MATRIX = {"name": "test", "settle_s": 0.0, "average_s": 0.1,
+          "phases": [{"baseline": {"psi": {"from": -18, "to": 10, "step": 2}}}, {"misalignment": None},
+                     {"wandering": {"samples": 40, "seed": 1}}, {"optimisation": {"CLt": 0.65, "samples": 5}}]}
+FIGURES = ("fig12_polar.png", "fig13_iterations.png", "fig14_best_shape.png", "fig16_rmse.png",
+           "fig17_predicted_shapes.png")
+CLTS = (0.35, 0.50, 0.65, 0.80)
+
+
+class Rig:
+    """The plant measured with a misaligned table and balance noise, recorded as the optimiser does."""
+
+    def __init__(self, domain: Domain, seed: int = 0) -> None:
+        self.plant, self.domain, self.rng = Plant(), domain, np.random.default_rng(seed)
+        self.samples: list[dict] = []
+        self.stream: list[np.ndarray] = []  # what the trainer received: (alpha, u, CL, CD)
+
+    def forces(self, psi: float, z: np.ndarray) -> np.ndarray:
+        a = self.plant.evaluate(psi + EPS_TRUE, z, V, RHO)
+        Fx, Fy = to_balance(a.lift, a.drag, psi + EPS_TRUE)
+        return np.array([Fx, Fy, 0.0]) + self.rng.normal(0.0, [0.02, 0.1, 0.01])
+
+    def measure(self, phase: str, psi_ref: float, u: np.ndarray, eps: float, CLt: float | None = None,
+                prediction: list[float] | None = None, version: int | None = None) -> dict:
+        z = u @ self.domain.B
+        psi = psi_ref + self.rng.normal(0.0, 0.002)
+        F = self.forces(psi, z)
+        CL, CD = (float(c) for c in coefficients(F[0], F[1], psi + eps, Q, AREA_M2))
+        k = len(self.samples)
+        s = {"i": k, "phase": phase, "phase_index": sum(x["phase"] == phase for x in self.samples), "CLt": CLt,
+             "psi_ref": psi_ref, "alpha_cmd": None if phase == "baseline" else psi_ref + eps, "u_cmd": u.tolist(),
+             "z_ref": z.tolist(), "psi": psi, "eps": eps, "alpha": psi + eps, "F": F.tolist(),
+             "F_se": [0.005, 0.02, 0.003], "V": V, "rho": RHO, "q": Q, "CL": CL, "CD": CD, "CL_se": 0.002,
+             "CD_se": 0.0003, "z_meas": (z + self.rng.normal(0.0, 0.1, 12)).tolist(), "prediction": prediction,
+             "model_version": version, "t": 1.7e9 + 2.0 * k, "duration_s": 1.9}
+        self.samples.append(s)
+        if phase != "baseline":
+            self.stream.append(np.r_[s["alpha"], u, CL, CD])
+        return s
+
+
+def make_run(d: Path) -> dict:
+    """A complete run directory (15 baseline, 40 wandering, 5 optimisation samples); returns its pieces."""
+    domain = Domain(alpha=(-6.0, 8.0))  # the plant's lifting line does not converge for some shapes near 10°
+    rig = Rig(domain)
+    for psi in PSI:
+        rig.measure("baseline", float(psi), np.zeros(5), 0.0)
+    points = []
+    for s in rig.samples:
+        CL, CD = (float(c) for c in coefficients(s["F"][0], s["F"][1], s["psi"] + EPS_HAT, Q, AREA_M2))
+        points.append({"psi": s["psi"], "alpha": s["psi"] + EPS_HAT, "CL": CL, "CD": CD})
+        if domain.alpha[0] <= s["psi"] + EPS_HAT <= domain.alpha[1]:
+            rig.stream.append(np.r_[s["psi"] + EPS_HAT, np.zeros(5), CL, CD])
+    for x in wander(domain, 40, seed=1):
+        rig.measure("wandering", float(x[0] - EPS_HAT), x[1:], EPS_HAT)
+    model = OnboardModel((40, 60), seed=0)
+    data = np.array(rig.stream)
+    training = []
+    for version in range(1, 9):
+        model.train(domain.normalise(data[:, :6]), data[:, 6:])
+        r = model.rmse(domain.normalise(data[:, :6]), data[:, 6:]).tolist()
+        training.append({"version": version, "trained_on": len(data), "buffer_size": len(data),
+                         "rmse_train": r, "rmse_val": [None, None] if version == 1 else [1.3 * v for v in r],
+                         "t": 1.7e9 + version})
+    for k in range(5):
+        res = search(lambda X: model.predict(domain.normalise(X)), 0.65, domain, seed=k)
+        rig.measure("optimisation", res.alpha - EPS_HAT, res.u, EPS_HAT, 0.65, [res.CL, res.CD], 8)
+    d.mkdir(parents=True)
+    (d / "run.json").write_text(json.dumps({
+        "id": "test-run", "started": "2025-01-01T00:00:00+00:00", "matrix": MATRIX, "session": "test",
+        "domain": {"alpha": list(domain.alpha), "u": list(domain.u), "q": 5, "z_max": 10.0}, "area_m2": AREA_M2}))
+    (d / "samples.jsonl").write_text("".join(json.dumps(s) + "\n" for s in rig.samples))
+    (d / "baseline.json").write_text(json.dumps({"eps": EPS_HAT, "points": points}))
+    (d / "misalignment.json").write_text(json.dumps({"eps": EPS_HAT, "iterations": 30, "alpha0": -6.25,
+                                                     "slope": 0.09, "residual": 1e-9, "alpha0_theory": -6.246}))
+    (d / "training.jsonl").write_text("".join(json.dumps(r) + "\n" for r in training))
+    np.savez(d / "model.npz", **model.to_arrays())
+    return {"samples": rig.samples, "points": points, "stream": np.array(rig.stream), "model": model,
+            "domain": domain, "plant": rig.plant}
+
+
+@pytest.fixture(scope="module")
+def template(tmp_path_factory) -> tuple[Path, dict]:
+    d = tmp_path_factory.mktemp("runs") / "test-run"
+    return d, make_run(d)
+
+
+@pytest.fixture
+def run_dir(template, tmp_path) -> Path:
+    return Path(shutil.copytree(template[0], tmp_path / "run"))
+
+
+@pytest.fixture(scope="module")
+def report(template, tmp_path_factory) -> tuple[Path, dict]:
+    """The full report, written once (into a copy) with a truth.json."""
+    d = Path(shutil.copytree(template[0], tmp_path_factory.mktemp("full") / "run"))
+    truth = {"eps_true": EPS_TRUE, "optimum": {"0.65": {"CD": 0.06, "alpha": 1.0, "z": [0.0] * 12, "u": [0.0] * 5,
+                                                        "CD_jig": 0.064, "reduction_pct": 6.25}},
+             "best_true": {"CL": 0.64, "CD": 0.061, "reduction_pct": 5.0}}
+    (d / "truth.json").write_text(json.dumps(truth))
+    return d, write_report(d, CLTS, seed=0)
+
+
+def test_every_file_is_written(report):
+    d, summary = report
+    for name in FIGURES:
+        data = (d / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+    assert list(FIGURES) == summary["figures"]
+    assert json.loads((d / "summary.json").read_text()) == summary
+    md = (d / "report.md").read_text()
+    for name in FIGURES:
+        assert f"]({name})" in md  # embedded with a relative link
+    for text in ("Table II", "Table III", "Algorithm 2", "Against the plant's truth", "not run"):
+        assert (text in md) == (text != "not run"), text
+
+
+def test_best_sample_is_the_lowest_cost_measurement(report, template):
+    _, summary = report
+    samples, points = template[1]["samples"], template[1]["points"]
+    opt = [s for s in samples if s["phase"] == "optimisation"]
+    k = int(np.argmin(J(np.array([s["CL"] for s in opt]), np.array([s["CD"] for s in opt]), 0.65)))
+    best = summary["best"]["0.65"]
+    assert best["i"] == opt[k]["i"] and best["iteration"] == k + 1 and best["iterations"] == 5
+    assert best["CL"] == opt[k]["CL"] and best["CD"] == opt[k]["CD"]
+    assert best["CL_error"] == pytest.approx(abs(opt[k]["CL"] - 0.65))
+    polar = JigPolar.fit([p["CL"] for p in points], [p["CD"] for p in points])
+    assert best["reduction_pct"] == pytest.approx(100 * (1 - opt[k]["CD"] / float(polar(opt[k]["CL"]))))
+    assert summary["samples"] == {"baseline": 15, "wandering": 40, "optimisation": 5}
+    assert summary["eps"] == EPS_HAT
+    assert summary["duration_s"] == pytest.approx(2.0 * 59 + 1.9)
+
+
+def test_table3_is_consistent_with_the_polar_and_the_model(report, template):
+    _, summary = report
+    points, model, domain = template[1]["points"], template[1]["model"], template[1]["domain"]
+    polar = JigPolar.fit([p["CL"] for p in points], [p["CD"] for p in points])
+    assert list(summary["table3"]) == ["0.35", "0.5", "0.65", "0.8"]
+    for CLt in CLTS:
+        r = summary["table3"][f"{CLt:g}"]
+        assert r["reduction_pct"] == pytest.approx(100 * (1 - r["CD"] / float(polar(CLt))))
+        assert r["CD_jig"] == pytest.approx(float(polar(CLt)))
+        assert r["LD"] == pytest.approx(r["CL"] / r["CD"])
+        x = np.r_[r["alpha"], r["u"]]
+        assert model.predict(domain.normalise(x)) == pytest.approx([r["CL"], r["CD"]])
+        assert r["feasible"] and np.max(np.abs(r["z"])) <= 10.0 + 1e-9
+        assert r["paper"]["reduction_pct"] == PAPER_TABLE3[CLt][3]
+
+
+def test_table2_is_the_model_on_the_replayed_validation_fold(report, template):
+    d, summary = report
+    stream, model, domain = template[1]["stream"], template[1]["model"], template[1]["domain"]
+    rep = replay(load_run(d))
+    # the stream as the optimiser process sends it: the sweep (inside the domain) at the misalignment
+    # phase, then every wandering and optimisation sample
+    assert rep.x == pytest.approx(stream[:, :6]) and rep.y == pytest.approx(stream[:, 6:])
+    buffer = ReplayBuffer(len(stream), seed=0)
+    for r in stream:
+        buffer.add(r[:6], r[6:])
+    assert np.array_equal(rep.val, buffer.split(0.25)[1]) and np.array_equal(rep.train, buffer.split(0.25)[0])
+    t2 = summary["table2"]
+    assert t2["n_val"] + t2["n_train"] == len(stream) and abs(t2["n_val"] - 0.25 * len(stream)) <= 3
+    y, p = stream[rep.val, 6:], model.predict(domain.normalise(stream[rep.val, :6]))
+    for m, name in enumerate(("CL", "CD")):
+        rmse = np.sqrt(np.mean((p[:, m] - y[:, m]) ** 2))
+        assert t2[name]["rmse"] == pytest.approx(rmse)
+        assert t2[name]["nrmse_pct"] == pytest.approx(100 * rmse / np.ptp(y[:, m]))
+    ld = np.sqrt(np.mean((p[:, 0] / p[:, 1] - y[:, 0] / y[:, 1]) ** 2))
+    assert t2["L/D"]["rmse"] == pytest.approx(ld)
+
+
+def test_truth_section(report):
+    _, summary = report
+    t = summary["truth"]
+    assert t["eps_error"] == pytest.approx(EPS_HAT - EPS_TRUE)
+    row = t["optimum"]["0.65"]
+    assert row["achieved_pct"] == summary["best"]["0.65"]["reduction_pct"]
+    assert row["ratio"] == pytest.approx(row["achieved_pct"] / 6.25)
+    assert row["predicted_pct"] == summary["table3"]["0.65"]["reduction_pct"]
+    assert t["best_true"]["ratio"] == pytest.approx(5.0 / 6.25) and t["best_true"]["CLt"] == 0.65
+
+
+def test_missing_files_say_not_run(run_dir):
+    for name in ("model.npz", "training.jsonl", "baseline.json", "misalignment.json"):
+        (run_dir / name).unlink()
+    lines = (run_dir / "samples.jsonl").read_text().splitlines()
+    (run_dir / "samples.jsonl").write_text("\n".join(ln for ln in lines if '"optimisation"' not in ln) + "\n")
+    summary = write_report(run_dir)
+    assert summary["figures"] == [] and summary["best"] == {} and summary["eps"] is None
+    assert summary["table2"] is None and summary["table3"] is None and summary["truth"] is None
+    assert not any((run_dir / name).exists() for name in FIGURES)
+    assert (run_dir / "report.md").read_text().count("not run") >= 5
+    for name in ("samples.jsonl",):  # nothing measured at all
+        (run_dir / name).unlink()
+    assert write_report(run_dir)["samples"] == {"baseline": 0, "wandering": 0, "optimisation": 0}
+
+
+def test_model_without_optimisation(run_dir):
+    lines = (run_dir / "samples.jsonl").read_text().splitlines()
+    (run_dir / "samples.jsonl").write_text("\n".join(ln for ln in lines if '"optimisation"' not in ln) + "\n")
+    summary = write_report(run_dir, CLts=(0.5,))
+    assert summary["best"] == {} and list(summary["table3"]) == ["0.5"]
+    assert summary["figures"] == ["fig12_polar.png", "fig16_rmse.png", "fig17_predicted_shapes.png"]
+
+
+@pytest.mark.parametrize("name, corrupt, message", [
+    ("samples.jsonl", lambda t: t.replace('"CL": ', '"CL": "x", "_": ', 1), r"samples.jsonl line 1: 'CL' must be"),
+    ("samples.jsonl", lambda t: t + "{not json\n", r"samples.jsonl line 61: not valid JSON"),
+    ("baseline.json", lambda t: t[:-5], r"baseline.json: not valid JSON"),
+    ("misalignment.json", lambda t: t.replace('"eps"', '"e"'), r"misalignment.json: missing key 'eps'"),
+    ("training.jsonl", lambda t: t.replace('"rmse_val": [null, null]', '"rmse_val": [1]'),
+     r"training.jsonl line 1: 'rmse_val' must be"),
+    ("run.json", lambda t: t.replace('"q": 5', '"q": 0'), r"run.json: bad domain"),
+    ("model.npz", None, r"model.npz: not a saved OnboardModel"),
+])
+def test_malformed_files_name_the_file(run_dir, name, corrupt, message):
+    path = run_dir / name
+    if corrupt is None:
+        path.write_bytes(b"garbage")
+    else:
+        path.write_text(corrupt(path.read_text()))
+    with pytest.raises(ValueError, match=message):
+        write_report(run_dir)
+
+
+def test_cli(run_dir, capsys):
+    assert report_main([str(run_dir), "--CLt", "0.5", "0.65", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert list(summary["table3"]) == ["0.5", "0.65"]
+    assert report_main([str(run_dir / "nowhere")]) == 2
+    assert "not a run directory" in capsys.readouterr().err

@@ -1,0 +1,211 @@
+#!/usr/bin/env python3
+"""Predict the optimal shape, alpha and CD for target CLs from measured samples (paper §VI-D).
+
+    python tools/predict_offline.py SOURCE [--CLt 0.35 0.5 0.65 0.8] [--preset physical | --truth] [--json]
+
+The online training is replayed off-line (processes/optimiser/offline.py): the samples are fed one by one
+to the replay buffer and the onboard model as the trainer does, 25% kept for validation, and the
+optimiser's search runs on the trained model for each CLt. SOURCE is
+- an MCAP recording (`dsim record`): the messages of its `opt.sample` channel, [alpha, u1..u5, CL, CD]
+  each, in order: exactly what the trainer was sent (the domain: the default one);
+- or a run directory of the optimiser (runs/<id>/): the wandering and optimisation samples of its
+  samples.jsonl (alpha, u_cmd, CL, CD), after the baseline points of its baseline.json that lie inside
+  the domain. The baseline lines of samples.jsonl were reduced before the misalignment was known
+  (eps = 0): baseline.json holds them reduced again with the estimate, as the trainer was taught them.
+  The domain comes from run.json.
+With data from the simulated rig (--truth, or any --preset), each prediction is compared with the
+plant's true optimum at that CLt (processes/windtunnel/optimum.py, as tools/reference_optimum.py): the
+true CD of the predicted shape (the plant trimmed to CLt with the predicted z) against the optimum's,
+and the model's CD against it, in %. V and rho of that comparison: the samples' mean (run directory:
+their V and rho; recording: its tunnel.V and tunnel.rho), else 15 m/s and 1.225 kg/m³, unless given.
+
+Prints one JSON object with --json (the RMSE history included), else a summary; progress on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dsim.recording import Recording  # noqa: E402
+from processes.optimiser.domain import Domain  # noqa: E402
+from processes.optimiser.offline import predict_optima, replay_training  # noqa: E402
+from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
+from processes.windtunnel.optimum import reference  # noqa: E402
+from processes.windtunnel.plant import DEFAULT_PRESET, PRESETS, Plant, TrimError  # noqa: E402
+
+SAMPLE_CHANNEL = "opt.sample"
+TRAINING_PHASES = ("wandering", "optimisation")  # the phases of samples.jsonl taught as recorded
+CLTS = (0.35, 0.50, 0.65, 0.80)
+V_DEFAULT, RHO_DEFAULT = 15.0, 1.225
+
+
+@dataclass
+class Source:
+    x: np.ndarray  # (n, dim) physical
+    y: np.ndarray  # (n, 2) [CL, CD]
+    domain: Domain
+    counts: dict[str, int]  # samples per origin
+    V: float | None  # mean airspeed and density of the samples, where the source has them
+    rho: float | None
+
+
+def say(msg: str) -> None:
+    print(f"[predict_offline] {msg}", file=sys.stderr, flush=True)
+
+
+def read_recording(path: Path) -> Source:
+    """The opt.sample messages of an MCAP recording (and the mean of its tunnel.V, tunnel.rho)."""
+    rec = Recording(str(path))
+    rows, flow = [], {"tunnel.V": [], "tunnel.rho": []}
+    for channel, message in rec.messages():
+        if channel.topic == SAMPLE_CHANNEL:
+            rows.append(rec.value(channel, message))
+        elif channel.topic in flow:
+            flow[channel.topic].append(rec.value(channel, message))
+    if not rows:
+        raise ValueError(f"{path}: no {SAMPLE_CHANNEL} messages")
+    v = np.array(rows, float)
+    domain = Domain(q=v.shape[1] - 3)
+    V, rho = (float(np.mean(a)) if a else None for a in flow.values())
+    return Source(v[:, :-2], v[:, -2:], domain, {SAMPLE_CHANNEL: len(v)}, V, rho)
+
+
+def read_run(path: Path) -> Source:
+    """The samples the trainer of the run at `path` was taught (see the module doc)."""
+    run_json, baseline_json = path / "run.json", path / "baseline.json"
+    domain = Domain()
+    if run_json.exists():
+        d = json.loads(run_json.read_text())["domain"]
+        domain = Domain(tuple(d["alpha"]), tuple(d["u"]), int(d["q"]), float(d["z_max"]))
+    records = [json.loads(line) for line in (path / "samples.jsonl").read_text().splitlines() if line.strip()]
+    points = json.loads(baseline_json.read_text())["points"] if baseline_json.exists() else []
+    points = [p for p in points if domain.alpha[0] <= p["alpha"] <= domain.alpha[1]]
+    taught = [s for s in records if s["phase"] in TRAINING_PHASES]
+    x = [[p["alpha"]] + [0.0] * domain.q for p in points] + [[s["alpha"], *s["u_cmd"]] for s in taught]
+    y = [[p["CL"], p["CD"]] for p in points + taught]
+    if not x:
+        raise ValueError(f"{path}: no baseline points in the domain and no {' or '.join(TRAINING_PHASES)} samples")
+    counts = {"baseline": len(points)} | {ph: sum(s["phase"] == ph for s in records) for ph in TRAINING_PHASES}
+    counts["not taught"] = len(records) - len(taught)  # the sweep as first reduced, and any other phase
+    V, rho = (float(np.mean([s[k] for s in taught])) if taught and all(k in s for s in taught) else None
+              for k in ("V", "rho"))
+    return Source(np.array(x, float), np.array(y, float), domain, counts, V, rho)
+
+
+def write_run(path: Path, x: np.ndarray, y: np.ndarray, phases: list[str], domain: Domain,
+              eps: float = 0.0, V: float = V_DEFAULT, rho: float = RHO_DEFAULT) -> None:
+    """A run directory as the optimiser records one (the fields `read_run` uses), from true samples.
+
+    Baseline samples go to samples.jsonl as reduced before the misalignment eps was known (alpha = psi,
+    lift and drag rotated by eps into each other) and to baseline.json reduced with it (as given)."""
+    path.mkdir(parents=True, exist_ok=True)
+    domain_d = {"alpha": list(domain.alpha), "u": list(domain.u), "q": domain.q, "z_max": domain.z_max}
+    (path / "run.json").write_text(json.dumps({"domain": domain_d}) + "\n")
+    c, s = math.cos(math.radians(eps)), math.sin(math.radians(eps))
+    points, lines = [], []
+    for i, (xi, (CL, CD), phase) in enumerate(zip(np.asarray(x, float), np.asarray(y, float), phases)):
+        record = {"i": i, "phase": phase, "alpha": float(xi[0]), "u_cmd": xi[1:].tolist(), "CL": float(CL),
+                  "CD": float(CD), "eps": eps, "V": V, "rho": rho}
+        if phase == "baseline":
+            points.append({"psi": float(xi[0]) - eps, "alpha": float(xi[0]), "CL": float(CL), "CD": float(CD)})
+            record |= {"alpha": float(xi[0]) - eps, "CL": CL * c + CD * s, "CD": CD * c - CL * s, "eps": 0.0}
+        lines.append(json.dumps(record))
+    (path / "samples.jsonl").write_text("\n".join(lines) + "\n")
+    (path / "baseline.json").write_text(json.dumps({"eps": eps, "points": points}) + "\n")
+
+
+def against_truth(optima: list[dict], domain: Domain, preset: str, V: float, rho: float) -> None:
+    """Add the plant's true optimum at each CLt and the true CD of each predicted shape to `optima`."""
+    plant = Plant(preset=preset)
+    for o in optima:
+        say(f"true optimum at CLt {o['CLt']:.2f} ({preset})")
+        ref = reference(plant, o["CLt"], domain.z_max, V, rho)
+        z = np.array(o["z"])
+        o["truth"] = {"CD_opt": ref["CD_opt"], "alpha_opt": ref["alpha"], "u_opt": ref["u"], "CD_jig": ref["CD_jig"],
+                      "reduction_opt_pct": ref["reduction_pct"]}
+        try:
+            commanded = plant.evaluate(o["alpha"], z, V, rho)  # what commanding the prediction gives
+            trimmed = plant.trim(o["CLt"], z, V, rho, alpha0=o["alpha"])
+        except (TrimError, LiftingLineError, np.linalg.LinAlgError) as exc:
+            o["truth"]["error"] = f"{type(exc).__name__}: {exc}"
+            continue
+        o["truth"] |= {"CL_commanded": commanded.CL, "CD_commanded": commanded.CD, "CD": trimmed.CD,
+                       "alpha": trimmed.alpha,
+                       "CD_error_pct": 100.0 * (trimmed.CD / ref["CD_opt"] - 1.0),
+                       "CD_hat_error_pct": 100.0 * (o["CD_hat"] / ref["CD_opt"] - 1.0),
+                       "reduction_pct": 100.0 * (1.0 - trimmed.CD / ref["CD_jig"])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("source", type=Path, help="an MCAP recording or a run directory")
+    ap.add_argument("--CLt", type=float, nargs="+", default=list(CLTS), help="target lift coefficients")
+    ap.add_argument("--truth", action="store_true", help="compare with the simulated plant's true optima")
+    ap.add_argument("--preset", choices=list(PRESETS), help=f"the plant preset of the truth (implies --truth; "
+                    f"default {DEFAULT_PRESET})")
+    ap.add_argument("--V", type=float, help="airspeed of the truth, m/s (default: the samples')")
+    ap.add_argument("--rho", type=float, help="density of the truth, kg/m³ (default: the samples')")
+    ap.add_argument("--sizes", type=int, nargs=2, default=[500, 940], metavar=("CL", "CD"),
+                    help="neurons of the CL and CD networks")
+    ap.add_argument("--validation", type=float, default=0.25, help="validation fraction")
+    ap.add_argument("--seed", type=int, default=0, help="model, buffer folds and search")
+    ap.add_argument("--json", action="store_true", help="one JSON object")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        src = read_run(args.source) if args.source.is_dir() else read_recording(args.source)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"error: {args.source}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    say(f"{len(src.x)} samples ({src.counts}): replaying the training")
+    model, buffer, history = replay_training((src.x, src.y), src.domain, tuple(args.sizes), args.seed,
+                                             args.validation)
+    if not history:
+        print(f"error: {len(src.x)} samples are too few to train", file=sys.stderr)
+        return 2
+    last = history[-1]
+    width = np.ptp(buffer.y, axis=0)  # Table II: RMSE / the output's range
+    nrmse = None if last["rmse_val"] is None else (100.0 * np.array(last["rmse_val"]) / width).tolist()
+    say(f"trained {len(history)} iterations: validation RMSE {last['rmse_val']} (NRMSE {nrmse} %); searching")
+    optima = predict_optima(model, src.domain, args.CLt, args.seed)
+    preset = args.preset or (DEFAULT_PRESET if args.truth else None)
+    V = args.V or src.V or V_DEFAULT
+    rho = args.rho or src.rho or RHO_DEFAULT
+    if preset is not None:
+        against_truth(optima, src.domain, preset, V, rho)
+    report = {"source": str(args.source), "samples": len(src.x), "counts": src.counts, "sizes": args.sizes,
+              "seed": args.seed, "validation_fraction": args.validation, "final": last, "nrmse_val_pct": nrmse,
+              "optima": optima, "truth": None if preset is None else {"preset": preset, "V": V, "rho": rho},
+              "history": history, "wall_s": round(time.perf_counter() - t0, 2)}
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{len(src.x)} samples {src.counts}, {len(history)} iterations; validation RMSE CL, CD "
+          f"{last['rmse_val']} (NRMSE {nrmse} %)")
+    for o in optima:
+        line = (f"CLt {o['CLt']:.2f}: alpha {o['alpha']:+.2f} deg  CL^ {o['CL_hat']:.4f}  CD^ {o['CD_hat']:.5f}  "
+                f"u {np.round(o['u'], 2).tolist()} mm")
+        t = o.get("truth")
+        if t and "CD" in t:
+            line += (f"\n  truth: CD of this shape {t['CD']:.5f} at alpha {t['alpha']:+.2f}, optimum {t['CD_opt']:.5f}"
+                     f" at {t['alpha_opt']:+.2f}: {t['CD_error_pct']:+.2f} % (model's CD {t['CD_hat_error_pct']:+.2f} %"
+                     f"), saving {t['reduction_pct']:.2f} % of {t['reduction_opt_pct']:.2f} %")
+        elif t:
+            line += f"\n  truth: {t['error']}"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
