@@ -221,3 +221,8 @@ def test_a_model_predicting_no_drag_does_not_win():
 def test_search_rejects_bad_arguments(kwargs, error):
     with pytest.raises(error):
         search(**{"predict": standin, "CLt": 0.5, **kwargs})
+
+
+def test_polish_starts_must_be_a_count():
+    with pytest.raises(ValueError, match="polish_starts"):
+        search(lambda X: np.zeros((len(X), 2)) + [0.5, 0.05], 0.5, polish_starts=-1)

@@ -24,6 +24,7 @@ from scipy.optimize import minimize
 
 from .cost import J, penalised
 from .domain import Domain
+from .wander import wander
 
 Predict = Callable[[np.ndarray], np.ndarray]  # (n, 6) physical (alpha deg, u mm) -> (n, 2) [CL, CD]
 Stop = Literal["tol", "step", "condition", "generations"]
@@ -190,7 +191,7 @@ class _Scorer:
 def search(predict: Predict, CLt: float, domain: Domain | None = None, *, popsize: int = 150,
            sigma0: float = 0.5, tol: float = 1e-6, max_generations: int = 1000, tolx: float = 1e-9,
            max_condition: float = 1e14,
-           constraint: Literal["exact", "penalty"] = "exact", polish: bool = True,
+           constraint: Literal["exact", "penalty"] = "exact", polish: bool = True, polish_starts: int = 4,
            seed: int | np.random.Generator | None = None) -> SearchResult:
     """Minimise J(predict(x), CLt) (eq. 3) over the domain: CMA-ES (Algorithm 1's inner loop), then polish.
 
@@ -201,7 +202,10 @@ def search(predict: Predict, CLt: float, domain: Domain | None = None, *, popsiz
     on the TE limit while the 1e-6 rule never fires) or after max_generations ("generations").
     constraint "exact" repairs every candidate onto the TE limit and the box (`repair`) and tells CMA-ES
     the repaired point; "penalty" is the paper's: the box is repaired, TE violations are penalised
-    (`penalised`). polish runs SLSQP from the best point with the exact constraints, kept if better."""
+    (`penalised`). polish runs SLSQP with the exact constraints from the best point and from polish_starts
+    space-filling feasible points (wander.py): a network of 1440 Gaussians has several basins, and a
+    converged CMA-ES population sits in one of them (a polish costs ~20 ms); the best is kept if it
+    beats the CMA-ES best."""
     domain = Domain() if domain is None else domain
     if not callable(predict):
         raise TypeError("predict must be callable: (n, dim) physical points -> (n, 2) [CL, CD]")
@@ -211,6 +215,8 @@ def search(predict: Predict, CLt: float, domain: Domain | None = None, *, popsiz
         raise ValueError(f"max_generations must be an integer >= 1, got {max_generations}")
     if not (tol >= 0 and tolx >= 0 and max_condition > 1):
         raise ValueError(f"need tol >= 0, tolx >= 0 and max_condition > 1, got {tol}, {tolx}, {max_condition}")
+    if int(polish_starts) != polish_starts or polish_starts < 0:
+        raise ValueError(f"polish_starts must be an integer >= 0, got {polish_starts}")
     if constraint not in ("exact", "penalty"):
         raise ValueError(f"constraint must be 'exact' or 'penalty', got {constraint!r}")
     t0 = time.perf_counter()
@@ -236,9 +242,10 @@ def search(predict: Predict, CLt: float, domain: Domain | None = None, *, popsiz
             break
     polished = False
     if polish:
-        x, c, y = _polish(best_x, score, domain)
-        if c < best_cost:
-            best_cost, best_x, best_y, polished = c, x, y, True
+        starts = [best_x, *(wander(domain, polish_starts, 0, order="spread") if polish_starts else ())]
+        for x, c, y in (_polish(x0, score, domain) for x0 in starts):
+            if c < best_cost:
+                best_cost, best_x, best_y, polished = c, x, y, True
     return SearchResult(best_x, float(best_y[0]), float(best_y[1]), best_cost, es.generation, score.evaluations,
                         time.perf_counter() - t0, stop, polished, bool(domain.feasible(best_x)))
 
