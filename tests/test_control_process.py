@@ -50,6 +50,35 @@ def test_refuses_out_of_limit_references_and_holds_on_stale_vision(up):
         bus.close()
 
 
+def test_settled_when_the_shape_is_at_the_reference(up):
+    u = up("control: {module: processes.control}\n", session="ctlsettle")
+    bus = _bus(u, "ctlsettle", "fake", [Var("opt.z_ref", shape=(12,), unit="mm"),
+                                        Var("vision.z", shape=(12,), unit="mm"),
+                                        Var("vision.valid", "bool", shape=(12,))], ["control.*"])
+    try:
+        wait_for(lambda: bus.value("control.status") is not None, 30, what="the controller up")
+        bus.write("opt.z_ref", np.full(12, 3.0))
+        bus.end_step()
+        wait_for(lambda: bus.value("control.z_ref") is not None and np.allclose(bus.value("control.z_ref"), 3.0),
+                 10, what="the reference taken")
+
+        def feed(z: float, settled: bool) -> bool:  # vision keeps coming (a bounded wait, not a sleep)
+            bus.write_many({"vision.z": np.full(12, z), "vision.valid": np.ones(12, bool)})
+            bus.end_step()
+            return bus.value("control.settled") is settled
+        assert bus.value("control.settled") is False  # a new reference is not settled yet
+        wait_for(lambda: feed(3.0, True), 10, what="settled at the reference")
+        # vision stuck 3 mm short: the controller pushes until every servo is at its limit, where it can do
+        # no more: settled again, at the limits
+        bus.write("opt.z_ref", np.full(12, 3.5))  # a new reference: unsettled again
+        bus.end_step()
+        wait_for(lambda: feed(0.0, False), 10, what="unsettled 3.5 mm away")
+        wait_for(lambda: feed(0.0, True), 20, what="settled at the servo limits")
+        assert np.allclose(np.abs(bus.value("control.theta_cmd")), 25.0)
+    finally:
+        bus.close()
+
+
 @pytest.mark.parametrize("mode", ["adaptive"])
 def test_the_closed_loop_reaches_the_reference_through_servos_cameras_and_vision(up, mode):
     u = up(f"""\

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from dsim.recording import read_recording
 from processes.optimiser.matrix import MatrixError, parse_matrix
 from tests.test_rig import TWINS
 
@@ -29,15 +30,16 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     runs = tmp_path / "runs"
     u = up(TWINS.rstrip(" ") + f"""\
     vision: {{module: processes.vision}}
-    control: {{module: processes.control}}
+    control: {{module: processes.control, params: {{stale_s: 0.5}}}}  # slack for a loaded CI machine
     trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
+    recorder: {{module: processes.recorder, params: {{runs_dir: {runs}}}}}
     optimiser:
       module: processes.optimiser
       job: true
       params: {{matrix: {tmp_path / 'tiny.yaml'}, runs_dir: {runs}}}
     """, session="exptest")
     assert u.proc.wait(timeout=180) == 0, u.output()
-    (run,) = runs.iterdir()
+    (run,) = [d for d in runs.iterdir() if d.is_dir()]
     samples = [json.loads(line) for line in (run / "samples.jsonl").read_text().splitlines()]
     assert [s["phase"] for s in samples] == ["baseline"] * 6 + ["wandering"] * 8 + ["optimisation"] * 2
     eps = json.loads((run / "misalignment.json").read_text())["eps"]
@@ -56,6 +58,8 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     for name in ("report.md", "summary.json", "model.npz", "baseline.json", "fig12_polar.png"):
         assert (run / name).stat().st_size > 0, name
     assert "optimiser: done" in u.output()
+    recorded = read_recording(str(run / "recording.mcap"))  # moved into the run when the session stopped
+    assert len(recorded["opt.sample"]) == taught and len(recorded["balance.F"]) > 1000 * 0.4 * 16
 
 
 @pytest.mark.parametrize("data, message", [

@@ -6,7 +6,10 @@ and the measured one into servo commands. Guards around it:
   and the health's last error, and never reaches the servos: the last accepted reference stays;
 - when `vision.z` is older than `stale_s` or no station is valid, the command is held and the status
   says so; stations that are invalid this frame are held by the controller itself;
-- whatever the controller computes, the command is clamped to ±`theta_max_deg`.
+- whatever the controller computes, the command is clamped to ±`theta_max_deg`;
+- `control.settled` says when the shape has reached the reference (each station within `settle_mm`,
+  or its servo at the limit) and stayed there `settle_hold_s`, or has been tracked `settle_max_s`
+  (a shape the coupled skin cannot take exactly): the experiment waits for it.
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ class Control(Process):
         "z_max_mm": 10.0,  # the TE limit (paper §V-C)
         "theta_max_deg": 25.0,  # the servo limit (paper §V-A)
         "stale_s": 0.1,  # vision older than this: hold the command
+        # control.settled: every station within settle_mm of the reference (or its servo at the limit,
+        # where it can do no more) for settle_hold_s, or settle_max_s of live tracking (a shape the coupled
+        # skin cannot take exactly: as close as it gets): what the experiment waits for before it averages
+        "settle_mm": 0.3, "settle_hold_s": 0.15, "settle_max_s": 2.0,
         "g0_mm_per_deg": 0.45,  # adaptive: the prior own gain dz/dθ (26 mm linkage: 26·π/180)
         "backlash_deg": 1.0,  # adaptive: the linkage's play to invert (the servo twin's; 0: off)
         # the wind-off θ→z map (.npz of Feedforward.save: theta_grid, z_table, backlash_deg): needed by
@@ -46,6 +53,8 @@ class Control(Process):
         Var("control.z_ref", shape=(N_ACTUATORS,), unit="mm", description="the reference in force"),
         Var("control.mode", "str", description="the controller in use"),
         Var("control.status", "str", description="tracking, holding (and why), or the last refusal"),
+        Var("control.settled", "bool", description="the shape is at the reference (or at the servo limits), "
+            "and has stayed there settle_hold_s"),
     )
 
     @classmethod
@@ -65,8 +74,9 @@ class Control(Process):
             raise ValueError(f"z_max_mm = {p['z_max_mm']} must be in (0, 20]")
         if not 0 < p["theta_max_deg"] <= 25:
             raise ValueError(f"theta_max_deg = {p['theta_max_deg']} must be in (0, 25] (the servos' range)")
-        if not p["stale_s"] > 0:
-            raise ValueError(f"stale_s = {p['stale_s']} must be > 0")
+        for key in ("stale_s", "settle_mm", "settle_hold_s", "settle_max_s"):
+            if not p[key] > 0:
+                raise ValueError(f"{key} = {p[key]} must be > 0")
 
     def setup(self):
         self.ctrl = self._controller()
@@ -75,6 +85,8 @@ class Control(Process):
         self.z_ref = np.zeros(N_ACTUATORS)
         self.ref_seq = None
         self.refusal = ""
+        self.since = 0.0  # time the shape has been at the reference
+        self.tracked = 0.0  # time tracking the reference in force
         self.write("control.mode", self.p["mode"])
         self.write("control.z_ref", self.z_ref)
         self.write("control.theta_cmd", self.theta)
@@ -98,6 +110,7 @@ class Control(Process):
             why = "no vision yet" if z is None else (
                 f"vision.z is {z.age * 1e3:.0f} ms old" if z.age > self.p["stale_s"] else "no station valid")
             self._status(f"holding: {why}")
+            self._settled(None)
             return  # the last command stays with the servos
         theta = self.ctrl.update(self.z_ref, z.value, np.asarray(valid, bool), 1.0 / self.rate_hz)
         lim = self.p["theta_max_deg"]
@@ -106,6 +119,17 @@ class Control(Process):
         err = np.where(valid, self.z_ref - z.value, np.nan)
         self.bus.write_many({"control.theta_cmd": self.theta, "control.err": err})
         self._status("tracking")
+        at_limit = np.abs(self.theta) >= lim - 1e-6
+        self._settled(bool(np.all(np.where(valid, (np.abs(err) <= self.p["settle_mm"]) | at_limit, True))))
+
+    def _settled(self, there: bool | None) -> None:
+        """there: at the reference this tick; None: not tracking (vision stale), which restarts both clocks."""
+        dt = 1.0 / self.rate_hz
+        self.since = self.since + dt if there else 0.0
+        self.tracked = self.tracked + dt if there is not None else 0.0
+        settled = self.since >= self.p["settle_hold_s"] or self.tracked >= self.p["settle_max_s"]
+        if self.value("control.settled") != settled:
+            self.write("control.settled", settled)
 
     def _take_reference(self) -> None:
         s = self.read("opt.z_ref")
@@ -118,8 +142,8 @@ class Control(Process):
                 f"opt.z_ref = {np.round(ref, 2).tolist()} refused: needs {N_ACTUATORS} values within "
                 f"±{self.p['z_max_mm']:g} mm; keeping {np.round(self.z_ref, 2).tolist()}")
             return
-        self.z_ref, self.refusal = ref, ""
-        self.write("control.z_ref", ref)
+        self.z_ref, self.refusal, self.since, self.tracked = ref, "", 0.0, 0.0
+        self.bus.write_many({"control.z_ref": ref, "control.settled": False})
 
     def _status(self, text: str) -> None:
         text = f"{text}; {self.refusal}" if self.refusal else text

@@ -1,7 +1,7 @@
 """The optimiser process: runs the test matrix (paper Table I) through the rig, as Algorithm 1.
 
 Each sample: command opt.psi_ref = alpha - eps and opt.z_ref = z(u); wait until the turntable has
-settled at it and the shape controller has taken the shape, then `settle_s` more for the flow; average
+settled at it and the shape has settled at z_ref (control.settled), then `settle_s` more for the flow; average
 balance.F over `average_s` (every 1 kHz sample, with a batch-means standard error); reduce to CL, CD
 with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the trainer. Phases:
 - baseline: a jig-shape sweep of table angles;
@@ -42,9 +42,8 @@ SAMPLE_FIELDS = ("alpha", "u1", "u2", "u3", "u4", "u5", "CL", "CD")
 
 class Optimiser(Process):
     rate = None
-    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho",
-              "vision.z", "control.z_ref", "control.status", "trainer.model", "trainer.trained_on",
-              "trainer.figures")
+    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho", "vision.z",
+              "control.z_ref", "control.settled", "control.status", "trainer.model", "trainer.figures")
     params = {
         "matrix": "matrices/quick.yaml",  # the test matrix (relative paths: from the working directory)
         "runs_dir": "runs",  # runs/<id>/ gets the record and the report
@@ -228,8 +227,9 @@ class Optimiser(Process):
         return target is not None and abs(target - psi_ref) <= 1e-6 and bool(self.value("table.settled"))
 
     def _shape_at(self, z_ref: np.ndarray) -> bool:
-        z, status = self.value("control.z_ref"), self.value("control.status") or ""
-        return z is not None and np.allclose(z, z_ref, atol=1e-9) and status.startswith("tracking")
+        """The controller has taken z_ref and the shape has settled there (control.settled)."""
+        z = self.value("control.z_ref")
+        return z is not None and np.allclose(z, z_ref, atol=1e-9) and bool(self.value("control.settled"))
 
     def _until(self, ready, what: str) -> bool:
         """Wait (bounded) until ready(); False when stopping; TimeoutError names what did not happen."""
@@ -241,6 +241,7 @@ class Optimiser(Process):
             if time.monotonic() > end:
                 raise TimeoutError(f"waited {self.p['timeout_s']:g} s for {what}: table.target "
                                    f"{self.value('table.target')}, table.settled {self.value('table.settled')}, "
+                                   f"control.settled {self.value('control.settled')}, "
                                    f"control.status {self.value('control.status')!r}")
             self.sleep(0.02)
         return False

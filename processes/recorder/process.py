@@ -2,8 +2,10 @@
 
 It records to `runs/recording-<pid>.mcap` and, when it stops, moves the file into the optimiser's run
 directory (`opt.run_dir`) as `recording.mcap`, so a run's record, report and raw data stay together.
-The set is what a later analysis needs (the balance at 1 kHz, table, shape, control, trainer and the
-optimiser's samples), not the cameras' centroids: those alone would double the recorder's load.
+The set is what a later analysis needs: every balance sample, the table angle and its settled flag, the
+measured shape, the servo commands and the controller's status, the tunnel, the trainer's figures and
+all of the optimiser's variables. Not the cameras' centroids, the turntable's internals or the servo
+angles: at 250 and 200 Hz those would double the recorder's load (~1.5 k messages/s here).
 `dsim record` records any other set by hand.
 """
 
@@ -18,8 +20,9 @@ from dsim.recording import record
 
 class Recorder(Process):
     rate = None
-    inputs = ("opt.*", "trainer.rmse", "trainer.trained_on", "trainer.figures", "table.*", "balance.F",
-              "tunnel.*", "vision.z", "vision.valid", "control.*", "servos.*")
+    inputs = ("opt.*", "trainer.rmse", "trainer.trained_on", "trainer.figures", "table.psi", "table.target",
+              "table.settled", "balance.F", "tunnel.*", "vision.z", "control.theta_cmd", "control.status",
+              "control.settled")
     params = {"runs_dir": "runs"}
 
     def run(self):
