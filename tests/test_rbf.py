@@ -184,3 +184,13 @@ def test_bad_inputs_raise_naming_the_problem():
         OnboardModel.from_arrays(d)
     with pytest.raises(ValueError, match="read-only"):
         model.parameters()["centres"][0, 0] = 1.0
+
+
+def test_the_model_blob_round_trips_with_its_count_and_domain():
+    from processes.trainer.blob import pack_model, unpack_model
+
+    model = OnboardModel((5, 7), seed=3)
+    blob = unpack_model(pack_model(model, 42, (-6.0, 8.0), (-10.0, 10.0)))
+    assert (blob.trained_on, blob.alpha, blob.u) == (42, (-6.0, 8.0), (-10.0, 10.0))
+    x = np.random.default_rng(0).uniform(-1, 1, (9, 6))
+    np.testing.assert_array_equal(blob.model.predict(x), model.predict(x))

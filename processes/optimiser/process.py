@@ -16,7 +16,6 @@ model.npz, run.json) and, at the end, its report (report.py). The optimiser neve
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -27,12 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from dsim import Process, Var
+from processes.trainer.blob import unpack_model
 from processes.trainer.rbf import OnboardModel
 from processes.wing.geometry import CHORD_M, N_ACTUATORS, SPAN_M
 
 from .domain import Domain
 from .matrix import Matrix, Phase, load_matrix
 from .misalignment import estimate_misalignment
+from .offline import physical_predict
 from .reduction import RunningMean, coefficients, dynamic_pressure
 from .search import search
 from .wander import wander
@@ -161,7 +162,7 @@ class Optimiser(Process):
             model = self._newest_model()
             if model is None:
                 return
-            res = search(lambda X: model.predict(self.domain.normalise(X)), phase.CLt, self.domain,
+            res = search(physical_predict(model, self.domain), phase.CLt, self.domain,
                          seed=self.p["seed"] + self.count)
             self.write("opt.prediction", np.array([res.CL, res.CD]))
             if not self._sample(phase, res.alpha - self.eps, res.u, alpha_cmd=res.alpha,
@@ -263,15 +264,12 @@ class Optimiser(Process):
         """Take a new trainer.model blob if there is one; the samples the model in hand has learnt (-1: none)."""
         s = self.read("trainer.model")
         if s is not None and s.seq != self._model_seq:
-            with np.load(io.BytesIO(s.value)) as blob:
-                arrays = dict(blob)
             self._model_seq = s.seq
-            domain = (tuple(arrays.pop("domain_alpha")), tuple(arrays.pop("domain_u")))
-            if domain != (self.domain.alpha, self.domain.u):
-                raise ValueError(f"trainer.model normalises over alpha {domain[0]}, u {domain[1]}, this optimiser "
+            blob = unpack_model(s.value)
+            if (blob.alpha, blob.u) != (self.domain.alpha, self.domain.u):
+                raise ValueError(f"trainer.model normalises over alpha {blob.alpha}, u {blob.u}, this optimiser "
                                  f"over {self.domain.alpha}, {self.domain.u}: give both the same ranges")
-            self._trained_on = int(arrays.pop("trained_on"))
-            self.model = OnboardModel.from_arrays(arrays)
+            self.model, self._trained_on = blob.model, blob.trained_on
         return self._trained_on
 
     def _note_training(self) -> None:

@@ -2,15 +2,12 @@
 
 Each sample enters the replay buffer; from `min_samples` on, the two RBF networks train one iteration
 (25 epochs of Adagrad, mini-batch 32) on the buffer's training fold (a fixed 25 % is kept for
-validation). The model goes out as a versioned blob `trainer.model`: an .npz of
-`OnboardModel.to_arrays()` plus `trained_on`, the number of samples it has learnt (so a reader knows
-which samples a version includes whatever order the blob and the state frames arrive in), and the
-domain it normalises over (`domain_alpha`, `domain_u`: a reader on another domain must refuse it).
+validation). The model goes out as a versioned blob `trainer.model` (blob.py: the model, the samples it
+has learnt and the domain it normalises over).
 """
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import time
@@ -20,6 +17,8 @@ import numpy as np
 from dsim import Process, Var
 from processes.optimiser.domain import Domain
 from processes.optimiser.offline import Trainer as Core
+
+from .blob import pack_model
 
 
 class Trainer(Process):
@@ -76,11 +75,9 @@ class Trainer(Process):
             if figures is None:
                 continue
             seconds = time.perf_counter() - t
-            blob = io.BytesIO()
-            np.savez(blob, trained_on=np.int64(self.seen), domain_alpha=np.array(self.domain.alpha),
-                     domain_u=np.array(self.domain.u), **self.core.model.to_arrays())
+            blob = pack_model(self.core.model, self.seen, self.domain.alpha, self.domain.u)
             val = figures["rmse_val"] or [math.nan, math.nan]
-            self.bus.write_many({"trainer.model": blob.getvalue(), "trainer.trained_on": self.seen,
+            self.bus.write_many({"trainer.model": blob, "trainer.trained_on": self.seen,
                                  "trainer.rmse": np.r_[figures["rmse_train"], val], "trainer.train_s": seconds,
                                  "trainer.figures": json.dumps({**figures, "trained_on": self.seen,
                                                                 "seconds": round(seconds, 4)})})
