@@ -304,12 +304,16 @@ def _optimisation(run: Run) -> dict[float, list[dict]]:
     return groups
 
 
+def best_index(samples: Sequence[dict], CLt: float) -> int:
+    """Which of an optimisation phase's measured samples is its best: the lowest eq. 3 cost J(CL, CD, CLt)."""
+    return int(np.argmin(J(np.array([s["CL"] for s in samples]), np.array([s["CD"] for s in samples]), CLt)))
+
+
 def _best(groups: dict[float, list[dict]], polar: JigPolar | None) -> dict[str, dict]:
-    """Per CLt, the measured sample of lowest eq. 3 cost, with its drag reduction at its CL."""
+    """Per CLt, the best measured sample (`best_index`), with its drag reduction at its CL."""
     out = {}
     for CLt, ss in groups.items():
-        cost = J(np.array([s["CL"] for s in ss]), np.array([s["CD"] for s in ss]), CLt)
-        k = int(np.argmin(cost))
+        k = best_index(ss, CLt)
         s = ss[k]
         CL, CD = s["CL"], s["CD"]
         out[_key(CLt)] = {"CLt": CLt, "i": s["i"], "iteration": k + 1, "iterations": len(ss), "alpha": s["alpha"],
