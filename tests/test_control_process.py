@@ -18,11 +18,15 @@ def _bus(u, session, name, outputs, inputs):
     return Bus(session, name, zenoh_settings=peer(router), inputs=inputs, outputs=outputs).open()
 
 
+def _controller_alone(up, session: str) -> Bus:
+    """The control process on its own, and a bus that plays the optimiser and vision to it."""
+    u = up("control: {module: processes.control}\n", session=session)
+    return _bus(u, session, "fake", [Var("opt.z_ref", shape=(12,), unit="mm"), Var("vision.z", shape=(12,), unit="mm"),
+                                     Var("vision.valid", "bool", shape=(12,))], ["control.*"])
+
+
 def test_refuses_out_of_limit_references_and_holds_on_stale_vision(up):
-    u = up("control: {module: processes.control}\n", session="ctltest")
-    bus = _bus(u, "ctltest", "fake", [Var("opt.z_ref", shape=(12,), unit="mm"),
-                                      Var("vision.z", shape=(12,), unit="mm"),
-                                      Var("vision.valid", "bool", shape=(12,))], ["control.*"])
+    bus = _controller_alone(up, "ctltest")
     try:
         wait_for(lambda: bus.value("control.status") is not None, 30, what="the controller up")
         assert bus.value("control.status").startswith("holding: no vision")
@@ -51,10 +55,7 @@ def test_refuses_out_of_limit_references_and_holds_on_stale_vision(up):
 
 
 def test_settled_when_the_shape_is_at_the_reference(up):
-    u = up("control: {module: processes.control}\n", session="ctlsettle")
-    bus = _bus(u, "ctlsettle", "fake", [Var("opt.z_ref", shape=(12,), unit="mm"),
-                                        Var("vision.z", shape=(12,), unit="mm"),
-                                        Var("vision.valid", "bool", shape=(12,))], ["control.*"])
+    bus = _controller_alone(up, "ctlsettle")
     try:
         wait_for(lambda: bus.value("control.status") is not None, 30, what="the controller up")
         bus.write("opt.z_ref", np.full(12, 3.0))
