@@ -18,6 +18,8 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
+from math import isfinite
 from typing import Any, Iterable, NamedTuple
 
 import numpy as np
@@ -85,7 +87,7 @@ class RxStats:
         self.lost = 0  # stream samples missing even after a repair
         self.repairs = 0  # gaps repaired from the owner's stream history
         self.last_error = ""
-        self.latency_ns = np.zeros(window, np.int64)
+        self.latency_ns = [0] * window  # a list: storing into it costs less than into an array
         self._n = 0
 
     def latency(self, ns: int) -> None:
@@ -98,6 +100,9 @@ class RxStats:
             return (float("nan"), float("nan"))
         p50, p99 = np.percentile(self.latency_ns[:n], [50, 99]) / 1e3
         return float(p50), float(p99)
+
+
+_sample = partial(tuple.__new__, Sample)  # Sample(...) without the Python-level __new__ of a NamedTuple
 
 
 def _merge(frames: list[codec.Frame]) -> list:
@@ -143,7 +148,9 @@ class Bus:
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
-        self._table: dict[str, Sample] = {}
+        # name -> (value, t_ns, seq, incarnation), a Sample's fields: a plain tuple costs a third of a Sample to
+        # build, and most stored values are overwritten unread
+        self._table: dict[str, tuple] = {}
         self._owner: dict[str, str] = {}  # remote variable -> owning process
         self._seq: dict[str, int] = {name: 0 for name in self.outputs}
         self._pending_state: dict[str, tuple] = {}
@@ -228,23 +235,29 @@ class Bus:
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
         """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
         checked = []
+        outputs = self.outputs
         for name, value in values.items():
-            spec = self.outputs.get(name)
+            spec = outputs.get(name)
             if spec is None:
                 raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
                                + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
-            v = spec.validate(value)
-            checked.append((name, spec.kind, v, codec.wire(v) if spec.shape else v))
+            if spec.plain and type(value) is float and isfinite(value):  # spec.encode's first case, without a call
+                checked.append((name, spec.kind, value, value))
+            else:
+                checked.append((name, spec.kind, *spec.encode(value)))
         t = time.time_ns() if t_ns is None else int(t_ns)
         seqs = []
         with self._lock:
+            # locals: this loop runs for every variable written, often thousands of times a second; the pending
+            # dict is taken under the lock, which _send() holds while it swaps in a new one
+            last, table, pending, inc = self._seq, self._table, self._pending_state, self.incarnation
             for name, kind, v, wired in checked:
-                seq = self._seq[name] + 1
-                self._seq[name] = seq
+                seq = last[name] + 1
+                last[name] = seq
                 seqs.append(seq)
-                self._table[name] = Sample(v, t, seq, self.incarnation)
+                table[name] = (v, t, seq, inc)
                 if kind == "state":
-                    self._pending_state[name] = (name, seq, t, wired)
+                    pending[name] = (name, seq, t, wired)
                 elif kind == "stream":
                     self._pending_stream.append((name, seq, t, wired))
                     self._history[name].append((name, seq, t, wired))
@@ -318,7 +331,8 @@ class Bus:
     def read(self, name: str) -> Sample | None:
         """The latest value of a variable (None before the first one arrives). Never blocks."""
         self._check_readable(name)
-        return self._table.get(name)
+        s = self._table.get(name)
+        return None if s is None else _sample(s)
 
     def _check_readable(self, name: str) -> None:
         if name not in self.outputs and not self._wants(name):
@@ -334,7 +348,7 @@ class Bus:
             raise VarError(f"{name} is not an input of {self.process}")
         with self._lock:
             q = self._queues.setdefault(name, deque(maxlen=self.queue_len))
-            out = list(q)
+            out = list(map(_sample, q))
             q.clear()
         return out
 
@@ -345,11 +359,11 @@ class Bus:
         with self._changed:
             first = self._table.get(name)
             if newer_than is None:
-                newer_than = first.seq if first is not None else 0
+                newer_than = first[2] if first is not None else 0
             while True:
                 s = self._table.get(name)
-                if s is not None and (s.seq > newer_than or (first is not None and s.incarnation != first.incarnation)):
-                    return s
+                if s is not None and (s[2] > newer_than or (first is not None and s[3] != first[3])):
+                    return _sample(s)
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0 or self._closed.is_set():
                     return None
@@ -414,7 +428,7 @@ class Bus:
         if sender == self.process:
             return
         try:
-            frame = codec.decode_frame(sample.payload.to_bytes(), self.max_frame_bytes)
+            frame = codec.decode_frame(sample.payload.to_bytes(), self.max_frame_bytes, arrays=False)
             if frame.process != sender:
                 raise FrameError(f"frame names process {frame.process!r} but came on {key}")
         except FrameError as exc:
@@ -444,13 +458,14 @@ class Bus:
     def _stream_gap(self, peer: Peer, frame: codec.Frame) -> bool:
         """Does a stream sample of this frame skip a seq after what the table (or this frame) has?"""
         last: dict[str, int] = {}
+        specs, wanted = peer.specs, self._want_cache
         for name, seq, _t, _v in frame.entries:
-            spec = peer.specs.get(name)
-            if spec is not None and spec.kind == "stream" and self._wants(name):
+            spec = specs.get(name)
+            if spec is not None and spec.kind == "stream" and (wanted.get(name) or self._wants(name)):
                 prev = last.get(name)
                 if prev is None:
                     old = self._table.get(name)
-                    prev = old.seq if old is not None and old.incarnation == frame.incarnation else None
+                    prev = old[2] if old is not None and old[3] == frame.incarnation else None
                 if prev is not None and seq > prev + 1:
                     return True
                 last[name] = seq
@@ -462,8 +477,9 @@ class Bus:
         frame_t_ns: the header time of a live frame, for the transit latency; None for merged catch-ups."""
         now = time.time_ns()
         changed = False
+        wanted = self._want_cache
         for name, seq, t_ns, value in entries:
-            if not self._wants(name):
+            if not (wanted.get(name) or self._wants(name)):
                 continue
             spec = peer.specs.get(name)
             if spec is None:
@@ -472,17 +488,17 @@ class Bus:
                 self._reject(f"{name} from {peer.process} refused: unknown variable ({rule})")
                 continue
             try:
-                v = spec.validate(value, fresh=True)
+                v = spec.receive(value)
             except VarError as exc:
                 self._reject(f"{exc} (from {peer.process})")
                 continue
             old = self._table.get(name)
-            if old is not None and old.incarnation == incarnation:
-                if seq <= old.seq:
+            if old is not None and old[3] == incarnation:
+                if seq <= old[2]:
                     continue
-                if spec.kind == "stream" and seq > old.seq + 1:
-                    self.rx.lost += seq - old.seq - 1
-            s = Sample(v, t_ns, seq, incarnation)
+                if spec.kind == "stream" and seq > old[2] + 1:
+                    self.rx.lost += seq - old[2] - 1
+            s = (v, t_ns, seq, incarnation)
             self._table[name] = s
             changed = True
             if spec.kind == "stream":
@@ -535,13 +551,15 @@ class Bus:
                     if peer is not None and peer.incarnation == frame.incarnation:
                         self._apply(peer, frame.incarnation, frame.entries)
 
-    def snapshots(self, key: str, timeout: float = QUERY_TIMEOUT) -> list[codec.Frame]:
-        """The decoded snapshot frames that answer a query on `key` (undecodable ones are reported)."""
+    def snapshots(self, key: str, timeout: float = QUERY_TIMEOUT, arrays: bool = False) -> list[codec.Frame]:
+        """The decoded snapshot frames that answer a query on `key` (undecodable ones are reported).
+
+        arrays: decode arrays (for a reader without specs); else they stay ext payloads for _apply."""
         frames = []
         for ok, raw in self.query(key, timeout=timeout):
             if ok and isinstance(raw, bytes):
                 try:
-                    frames.append(codec.decode_frame(raw, self.max_frame_bytes))
+                    frames.append(codec.decode_frame(raw, self.max_frame_bytes, arrays))
                 except FrameError as exc:
                     self._reject(f"snapshot on {key} rejected: {exc}")
         return frames
@@ -623,7 +641,7 @@ class Bus:
     def snapshot_frame(self, history: bool = True) -> bytes:
         """Every current value; with history, the recent samples of each stream, else its latest."""
         with self._lock:
-            entries = [(n, s.seq, s.t_ns, s.value) for n, s in self._table.items()
+            entries = [(n, s[2], s[1], s[0]) for n, s in self._table.items()
                        if n in self.outputs and (n not in self._history or not history)]
             if history:
                 for samples in self._history.values():
@@ -649,7 +667,7 @@ class Bus:
                 value = np.asarray(value)
             seq = self.write(name, value)
             self.flush()
-            answer = {"ok": True, "var": name, "seq": seq, "value": self._table[name].value}
+            answer = {"ok": True, "var": name, "seq": seq, "value": self._table[name][0]}
             query.reply(keys.setter(self.session_name, self.process), codec.pack(answer))
         except (VarError, FrameError) as exc:
             query.reply_err(str(exc))

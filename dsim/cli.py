@@ -79,7 +79,7 @@ def find_var(bus: Bus, name: str) -> tuple[Var, dict[str, Any]]:
 
 
 def snapshot(bus: Bus, process: str) -> dict[str, Sample]:
-    for frame in bus.snapshots(keys.snapshot(bus.session_name, process), timeout=DISCOVERY_S):
+    for frame in bus.snapshots(keys.snapshot(bus.session_name, process), timeout=DISCOVERY_S, arrays=True):
         return {name: Sample(v, t_ns, seq, frame.incarnation) for name, seq, t_ns, v in frame.entries}
     return {}
 

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
-from typing import Any
+from functools import lru_cache, partial
+from math import prod
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -20,8 +21,7 @@ class FrameError(ValueError):
     """A frame could not be decoded; the message says what was wrong with it."""
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
+class Frame(NamedTuple):
     process: str
     incarnation: int
     frame_seq: int
@@ -30,24 +30,40 @@ class Frame:
     entries: list[tuple[str, int, int, Any]]  # (name, seq, t_ns, value)
 
 
+_frame = partial(tuple.__new__, Frame)  # Frame(...) without the Python-level __new__ of a NamedTuple
+_new_ext = partial(tuple.__new__, msgpack.ExtType)
 _local = threading.local()
 
 
-def _packer(role: str) -> msgpack.Packer:
-    """A reusable Packer per thread and role: msgpack.packb builds a new one on every call, which costs µs.
-    Arrays met while packing a frame are packed by the "ext" one: a Packer is not reentrant."""
-    p = getattr(_local, role, None)
+def _packer() -> msgpack.Packer:
+    """A reusable Packer per thread: msgpack.packb builds a new one on every call, which costs µs."""
+    p = getattr(_local, "packer", None)
     if p is None:
-        p = msgpack.Packer(default=_default, use_bin_type=True, autoreset=True)
-        setattr(_local, role, p)
+        p = _local.packer = msgpack.Packer(default=_default, use_bin_type=True, autoreset=True)
     return p
+
+
+@lru_cache(maxsize=1024)
+def array_prefix(dtype: str, shape: tuple[int, ...]) -> bytes:
+    """The bytes of an array's ext payload before its raw data: msgpack [dtype, shape, bin header].
+
+    msgpack's encoding is canonical, so they are the same for every value of a spec: senders prepend them
+    (no msgpack work per array) and receivers compare them (no msgpack decode per array)."""
+    nbytes = np.dtype(dtype).itemsize * prod(shape)
+    whole = msgpack.packb([dtype, list(shape), bytes(nbytes)], use_bin_type=True)
+    return whole[:len(whole) - nbytes]
+
+
+def array_ext(payload: bytes) -> msgpack.ExtType:
+    """ExtType(ARRAY_EXT, payload) without the argument checks ExtType.__new__ makes in Python."""
+    return _new_ext((ARRAY_EXT, payload))
 
 
 def wire(arr: np.ndarray) -> msgpack.ExtType:
     """An array as ext type 1: msgpack [dtype str, shape, raw little-endian bytes]."""
     if arr.dtype.str not in _DTYPES:
         arr = np.asarray(arr, dtype=_wire_dtype(arr))
-    return msgpack.ExtType(ARRAY_EXT, _packer("ext").pack((arr.dtype.str, arr.shape, arr.tobytes())))
+    return array_ext(array_prefix(arr.dtype.str, arr.shape) + arr.tobytes())
 
 
 def _default(obj: Any) -> Any:
@@ -69,7 +85,8 @@ def _wire_dtype(arr: np.ndarray) -> str:
     raise TypeError(f"cannot encode an array of dtype {arr.dtype}")
 
 
-def _ext_hook(code: int, data: bytes) -> Any:
+def array_from_ext(code: int, data: bytes) -> np.ndarray:
+    """The read-only array of an ext payload (any valid msgpack form of it); FrameError if it is none."""
     if code != ARRAY_EXT:
         raise FrameError(f"unknown msgpack ext type {code}")
     try:
@@ -85,14 +102,22 @@ def _ext_hook(code: int, data: bytes) -> Any:
 
 
 def pack(obj: Any) -> bytes:
-    return _packer("frame").pack(obj)
+    return _packer().pack(obj)
 
 
-def unpack(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Any:
+def _ext_payload(code: int, data: bytes) -> tuple[int, bytes]:
+    return (code, data)  # msgpack's own ExtType costs twice as much to build, for nothing here
+
+
+def unpack(data: bytes, max_bytes: int = MAX_FRAME_BYTES, arrays: bool = True) -> Any:
+    """arrays=False leaves each ext payload as a tuple (code, data), for a receiver that checks it against its
+    spec (Var.receive). Nothing else decodes to a tuple: msgpack arrays decode to lists."""
     if len(data) > max_bytes:
         raise FrameError(f"payload of {len(data)} bytes is over the {max_bytes}-byte limit")
     try:
-        return msgpack.unpackb(data, ext_hook=_ext_hook, raw=False, strict_map_key=True)
+        if not arrays:
+            return msgpack.unpackb(data, ext_hook=_ext_payload, raw=False, strict_map_key=True)
+        return msgpack.unpackb(data, ext_hook=array_from_ext, raw=False, strict_map_key=True)
     except FrameError:
         raise
     except Exception as exc:
@@ -105,21 +130,24 @@ def encode_frame(process: str, incarnation: int, frame_seq: int, t_ns: int, flag
     return pack([VERSION, process, incarnation, frame_seq, t_ns, flags, entries])
 
 
-def decode_frame(data: bytes, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
-    """Decode and check the structure of a frame; values are checked later against their specs."""
-    obj = unpack(data, max_bytes)
+def decode_frame(data: bytes, max_bytes: int = MAX_FRAME_BYTES, arrays: bool = True) -> Frame:
+    """Decode and check the structure of a frame; values are checked later against their specs.
+
+    arrays=False: array values stay ext payloads (code, data) for Var.receive."""
+    obj = unpack(data, max_bytes, arrays)
     if not isinstance(obj, list) or len(obj) != 7:
         raise FrameError(f"a frame is a 7-element array, got {type(obj).__name__}"
                          + (f" of {len(obj)}" if isinstance(obj, list) else ""))
     version, process, incarnation, frame_seq, t_ns, flags, raw_entries = obj
     if version != VERSION:
         raise FrameError(f"frame version {version!r} is not {VERSION}")
-    for label, v in (("incarnation", incarnation), ("frame_seq", frame_seq), ("t_ns", t_ns), ("flags", flags)):
-        if type(v) is not int:
-            raise FrameError(f"frame field {label} must be an integer, got {type(v).__name__}")
+    if not (type(incarnation) is int and type(frame_seq) is int and type(t_ns) is int and type(flags) is int):
+        label, v = next((lv for lv in (("incarnation", incarnation), ("frame_seq", frame_seq), ("t_ns", t_ns),
+                                       ("flags", flags)) if type(lv[1]) is not int))
+        raise FrameError(f"frame field {label} must be an integer, got {type(v).__name__}")
     if type(process) is not str or type(raw_entries) is not list:
         raise FrameError("frame process must be a string and entries an array")
     for e in raw_entries:
         if type(e) is not list or len(e) != 4 or type(e[0]) is not str or type(e[1]) is not int or type(e[2]) is not int:
             raise FrameError(f"malformed entry {str(e)[:60]!r}: expected [name, seq, t_ns, value]")
-    return Frame(process, incarnation, frame_seq, t_ns, flags, raw_entries)
+    return _frame((process, incarnation, frame_seq, t_ns, flags, raw_entries))

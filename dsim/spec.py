@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
-from typing import Any
+from math import isfinite, prod
+from typing import Any, Callable
 
 import numpy as np
+
+from . import codec
 
 DTYPES = ("float64", "int64", "bool", "str", "bytes")
 KINDS = ("state", "stream", "blob")
 _NUMPY = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype("bool")}
 _INT64 = (-(2**63), 2**63 - 1)
+_STRUCT = {"float64": "d", "int64": "q"}
+FEW = 64  # arrays up to this size are checked on their unpacked numbers: a few µs less than numpy's ufuncs
 
 
 class VarError(ValueError):
@@ -37,6 +43,11 @@ class Var:
     description: str = ""
     nonfinite: bool = False  # allow NaN/inf (float64 only)
     numpy_dtype: np.dtype | None = field(default=None, init=False, repr=False, compare=False)
+    _prefix: bytes = field(default=b"", init=False, repr=False, compare=False)  # codec.array_prefix of the spec
+    _wire_len: int = field(default=0, init=False, repr=False, compare=False)
+    _numbers: Callable | None = field(default=None, init=False, repr=False, compare=False)  # struct unpack_from
+    # a float64 scalar without limits: a finite Python float is its canonical value and wire form as it is
+    plain: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         problems = []
@@ -63,6 +74,15 @@ class Var:
         object.__setattr__(self, "numpy_dtype", _NUMPY.get(self.dtype))
         if self.limits is not None:
             object.__setattr__(self, "limits", (float(self.limits[0]), float(self.limits[1])))
+        object.__setattr__(self, "plain", self.dtype == "float64" and not shape and self.limits is None
+                           and not self.nonfinite)
+        if shape:
+            n = prod(shape)
+            prefix = codec.array_prefix(self.numpy_dtype.str, shape)
+            object.__setattr__(self, "_prefix", prefix)
+            object.__setattr__(self, "_wire_len", len(prefix) + n * self.numpy_dtype.itemsize)
+            if self.dtype in _STRUCT and n <= FEW:
+                object.__setattr__(self, "_numbers", struct.Struct(f"<{n}{_STRUCT[self.dtype]}").unpack_from)
 
     @property
     def owner_prefix(self) -> str:
@@ -100,6 +120,51 @@ class Var:
         if self.shape:
             return self._validate_array(value, fresh)
         return self._validate_scalar(value)
+
+    def encode(self, value: Any) -> tuple[Any, Any]:
+        """(validate(value), its msgpack form): an array's copy for the table and its wire bytes are one copy."""
+        if self.plain and type(value) is float and isfinite(value):  # the most common write, in a few steps
+            return value, value
+        if not self.shape:
+            v = self._validate_scalar(value)
+            return v, v
+        if type(value) is np.ndarray and value.dtype is self.numpy_dtype and value.shape == self.shape:
+            raw = value.tobytes()
+            arr = self._checked(raw, 0)
+        else:
+            arr = self._validate_array(value)
+            raw = arr.tobytes()
+        return arr, codec.array_ext(self._prefix + raw)
+
+    def receive(self, value: Any) -> Any:
+        """validate() of a received value, whose arrays may still be ext payloads (code, data) (codec.decode_frame
+        with arrays=False): the usual form of the spec's arrays is checked by one comparison of bytes."""
+        if self.shape and type(value) is tuple:
+            code, data = value
+            if code == codec.ARRAY_EXT and len(data) == self._wire_len and data.startswith(self._prefix):
+                return self._checked(data, len(self._prefix))
+            try:
+                value = codec.array_from_ext(code, data)
+            except codec.FrameError as exc:
+                raise self._error(value, str(exc)) from None
+        return self.validate(value, fresh=True)
+
+    def _checked(self, raw: bytes, offset: int) -> np.ndarray:
+        """The read-only array of the spec over raw[offset:], once it obeys the finite and limit rules."""
+        arr = np.frombuffer(raw, self.numpy_dtype, -1, offset)  # positional: keywords cost numpy 2k instructions
+        if len(self.shape) > 1:
+            arr = arr.reshape(self.shape)
+        if self._numbers is None:
+            return self._obeys_rules(arr)
+        if self.limits is not None or (self.dtype == "float64" and not self.nonfinite):
+            numbers = self._numbers(raw, offset)
+            # a finite sum means finite terms; a sum that is not may be an overflow, so look at each
+            if self.dtype == "float64" and not self.nonfinite and not isfinite(sum(numbers)) \
+                    and not all(map(isfinite, numbers)):
+                raise self._error(arr, "must be finite")
+            if self.limits is not None and (min(numbers) < self.limits[0] or max(numbers) > self.limits[1]):
+                raise self._error(arr, f"outside the limits [{self.limits[0]:g}, {self.limits[1]:g}]")
+        return arr
 
     # --- scalars: fast paths for the common python types
     def _validate_scalar(self, value: Any) -> Any:
@@ -154,8 +219,6 @@ class Var:
                 raise self._error(value, "dtype float64 expects real numbers")
             if copy:
                 arr = np.array(arr, dtype=np.float64)
-            if not self.nonfinite and not np.isfinite(arr).all():
-                raise self._error(value, "must be finite")
         elif self.dtype == "int64":
             if k not in "iu":
                 raise self._error(value, "dtype int64 expects integers")
@@ -166,12 +229,20 @@ class Var:
                 raise self._error(value, "dtype bool expects true or false")
             if copy:
                 arr = np.array(arr, dtype=bool)
+        self._obeys_rules(arr, value)
+        if copy:
+            arr.flags.writeable = False
+        return arr
+
+    def _obeys_rules(self, arr: np.ndarray, shown: Any = None) -> np.ndarray:
+        """arr, once it is finite (float64, unless nonfinite) and within the limits; shown: the value to quote."""
+        shown = arr if shown is None else shown
+        if self.dtype == "float64" and not self.nonfinite and not np.isfinite(arr).all():
+            raise self._error(shown, "must be finite")
         if self.limits is not None and arr.size:
             lo, hi = self.limits
             if arr.min() < lo or arr.max() > hi:
-                raise self._error(value, f"outside the limits [{lo:g}, {hi:g}]")
-        if copy:
-            arr.flags.writeable = False
+                raise self._error(shown, f"outside the limits [{lo:g}, {hi:g}]")
         return arr
 
     def _check_limits(self, v: float, raw: Any) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -59,3 +60,18 @@ def test_random_ext_payloads_are_refused_cleanly(code, payload):
         codec.decode_frame(data)
     except FrameError:
         pass
+
+
+@pytest.mark.parametrize("arr", [np.zeros(3), np.arange(12.0).reshape(3, 4), np.array([True, False]),
+                                 np.arange(300, dtype=np.int64), np.zeros((70, 1000)), np.zeros(())])
+def test_the_cached_prefix_is_exactly_what_msgpack_writes(arr):
+    """wire() prepends a cached prefix instead of packing: it must be the canonical msgpack bytes, byte for byte."""
+    assert codec.wire(arr).data == msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()])
+
+
+def test_a_frame_decoded_for_specs_keeps_array_payloads_as_code_and_data():
+    arr = np.array([1.0, 2.0])
+    f = codec.decode_frame(codec.encode_frame("a", 1, 1, 5, 0, [("a.v", 1, 5, codec.wire(arr)), ("a.l", 2, 5, [1])]),
+                           arrays=False)
+    assert f.entries[0][3] == (codec.ARRAY_EXT, codec.wire(arr).data)
+    assert f.entries[1][3] == [1]  # msgpack arrays stay lists: only ext payloads become tuples

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from dsim import codec
 from dsim.spec import Var, VarError
 
 
@@ -89,3 +90,66 @@ def test_validation_never_fails_other_than_with_var_error(value):
             spec.validate(value)
         except VarError as exc:
             assert spec.name in str(exc)
+
+
+def _payload(value, spec):
+    """What Bus hands Var.receive: the (code, data) of the value's array ext."""
+    ext = codec.wire(np.asarray(value, spec.numpy_dtype))
+    return (ext.code, ext.data)
+
+
+@pytest.mark.parametrize("spec, value", [
+    (Var("a.v", shape=(3,)), [1.0, -2.0, 3.5]),
+    (Var("a.m", shape=(2, 3), limits=(-10, 10)), [[1, 2, 3], [4, 5, -6]]),
+    (Var("a.n", "int64", shape=(2,), limits=(0, 9)), [0, 9]),
+    (Var("a.b", "bool", shape=(2,)), [True, False]),
+    (Var("a.big", shape=(200,)), np.linspace(0, 1, 200)),  # past FEW: checked with numpy
+    (Var("a.o", shape=(2,)), [1e308, 1e308]),  # finite, though their sum overflows
+    (Var("a.f", shape=(2,), nonfinite=True), [np.inf, np.nan]),
+])
+def test_received_arrays_and_encoded_writes_agree_with_validate(spec, value):
+    expected = spec.validate(value)
+    got = spec.receive(_payload(value, spec))
+    assert got.dtype == expected.dtype and got.shape == expected.shape and not got.flags.writeable
+    assert np.array_equal(got, expected, equal_nan=spec.dtype == "float64")
+    v, wired = spec.encode(np.asarray(value, spec.numpy_dtype))
+    assert np.array_equal(v, expected, equal_nan=spec.dtype == "float64") and not v.flags.writeable
+    assert wired == codec.wire(expected)
+
+
+@pytest.mark.parametrize("spec, payload, words", [
+    (Var("a.v", shape=(3,)), _payload([1.0, np.nan, 2.0], Var("a.v", shape=(3,))), "must be finite"),
+    (Var("a.v", shape=(2,)), _payload([1e308, np.inf], Var("a.v", shape=(2,))), "must be finite"),
+    (Var("a.v", shape=(2,), limits=(0, 1)), _payload([0.5, 1.5], Var("a.v", shape=(2,))), "outside the limits"),
+    (Var("a.v", shape=(3,)), _payload([1.0, 2.0], Var("a.v", shape=(2,))), "shape (2,) is not the declared (3,)"),
+    (Var("a.v", shape=(2,)), _payload([1, 2], Var("a.n", "int64", shape=(2,))), None),  # ints widen, as in validate
+    (Var("a.v", shape=(2,)), (1, b"\x93\xa3<f8"), "malformed array"),
+    (Var("a.v", shape=(2,)), (7, b""), "unknown msgpack ext type 7"),
+    (Var("a.v", shape=(2,)), 3.0, "expects an array"),
+])
+def test_received_payloads_that_are_not_the_usual_form_go_through_the_full_checks(spec, payload, words):
+    if words is None:
+        assert spec.receive(payload).tolist() == [1.0, 2.0]
+        return
+    with pytest.raises(VarError) as err:
+        spec.receive(payload)
+    assert words in str(err.value) and spec.name in str(err.value)
+
+
+def test_a_non_canonical_but_valid_msgpack_array_is_accepted():
+    """Another writer may pack the array's bytes as bin32 and the shape as uint64: not the cached prefix, still valid."""
+    raw = np.array([1.0, 2.0]).tobytes()
+    data = b"\x93\xa3<f8\x91\xcf" + (2).to_bytes(8, "big") + b"\xc6" + len(raw).to_bytes(4, "big") + raw
+    assert Var("a.v", shape=(2,)).receive((1, data)).tolist() == [1.0, 2.0]
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 1, np.float64(2.0), True, "1"])
+def test_the_plain_float_shortcut_changes_no_answer(value):
+    spec = Var("a.x")
+    try:
+        expected = spec.validate(value)
+    except VarError as exc:
+        with pytest.raises(VarError, match=str(exc).split(" refused")[0]):
+            spec.encode(value)
+        return
+    assert spec.encode(value) == (expected, expected) and type(spec.encode(value)[0]) is float
