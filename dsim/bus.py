@@ -59,6 +59,7 @@ class Peer:
     alive: bool = True
     incarnation: int = -1
     specs: dict[str, Var] = field(default_factory=dict)
+    streams: frozenset[str] = frozenset()  # its stream variables that this process reads
     meta: dict[str, Any] = field(default_factory=dict)
     subscribed: bool = False
     syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
@@ -422,20 +423,22 @@ class Bus:
             self._log_times[key] = now
             log.error("%s: %s", self.process, message)
 
-    def _on_frame(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        sender = keys.last(key)
-        if sender == self.process:
-            return
+    def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
+        """A frame of `sender`, or of the process its key names (wildcard subscription): turning a key into
+        a str costs ~10 µs at 1 kHz, so a subscription to one process passes its name instead."""
+        if sender is None:
+            sender = keys.last(sample.key_expr)
+            if sender == self.process:
+                return
         try:
             frame = codec.decode_frame(sample.payload.to_bytes(), self.max_frame_bytes, arrays=False)
             if frame.process != sender:
-                raise FrameError(f"frame names process {frame.process!r} but came on {key}")
+                raise FrameError(f"frame names process {frame.process!r} but came on {sample.key_expr}")
         except FrameError as exc:
-            self._reject(f"frame on {key} rejected: {exc}")
+            self._reject(f"frame on {sample.key_expr} rejected: {exc}")
             return
         except Exception as exc:  # noqa: BLE001 - nothing a peer sends may kill this process
-            self._reject(f"frame on {key} rejected: {type(exc).__name__}: {exc}")
+            self._reject(f"frame on {sample.key_expr} rejected: {type(exc).__name__}: {exc}")
             return
         with self._lock:
             peer = self._peers.get(sender)
@@ -458,10 +461,11 @@ class Bus:
     def _stream_gap(self, peer: Peer, frame: codec.Frame) -> bool:
         """Does a stream sample of this frame skip a seq after what the table (or this frame) has?"""
         last: dict[str, int] = {}
-        specs, wanted = peer.specs, self._want_cache
+        streams = peer.streams
+        if not streams:
+            return False
         for name, seq, _t, _v in frame.entries:
-            spec = specs.get(name)
-            if spec is not None and spec.kind == "stream" and (wanted.get(name) or self._wants(name)):
+            if name in streams:
                 prev = last.get(name)
                 if prev is None:
                     old = self._table.get(name)
@@ -611,6 +615,7 @@ class Bus:
             for name in specs:
                 self._owner[name] = process
             peer.specs, peer.meta = specs, meta
+            peer.streams = frozenset(n for n, v in specs.items() if v.kind == "stream" and self._wants(n))
             peer.host = str(meta.get("host", peer.host))
             peer.incarnation = int(meta.get("incarnation", -1))
             subscribe = interested and not peer.subscribed and not self._wildcard() and not self.poll
@@ -618,8 +623,9 @@ class Bus:
             peer.syncing = interested and not self.poll
         if subscribe:
             s = self.session_name
-            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(self._on_frame)),
-                           self.z.declare_subscriber(keys.blob(s, process), self._direct(self._on_frame))]
+            on_frame = partial(self._on_frame, sender=process)
+            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(on_frame)),
+                           self.z.declare_subscriber(keys.blob(s, process), self._direct(on_frame))]
         snapshots = self.snapshots(keys.snapshot(self.session_name, process)) if interested else []
         with self._lock:
             peer.syncing = False

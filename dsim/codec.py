@@ -142,8 +142,8 @@ def decode_frame(data: bytes, max_bytes: int = MAX_FRAME_BYTES, arrays: bool = T
     if version != VERSION:
         raise FrameError(f"frame version {version!r} is not {VERSION}")
     if not (type(incarnation) is int and type(frame_seq) is int and type(t_ns) is int and type(flags) is int):
-        label, v = next((lv for lv in (("incarnation", incarnation), ("frame_seq", frame_seq), ("t_ns", t_ns),
-                                       ("flags", flags)) if type(lv[1]) is not int))
+        fields = (("incarnation", incarnation), ("frame_seq", frame_seq), ("t_ns", t_ns), ("flags", flags))
+        label, v = next(lv for lv in fields if type(lv[1]) is not int)
         raise FrameError(f"frame field {label} must be an integer, got {type(v).__name__}")
     if type(process) is not str or type(raw_entries) is not list:
         raise FrameError("frame process must be a string and entries an array")

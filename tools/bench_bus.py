@@ -171,8 +171,14 @@ class RecordingBus(Bus):
         self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus._send)
         self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
         self.sent_ns: list[int] = []  # frame header t_ns
+        self.rx_path: list[int] = []  # readable − entry into Bus._on_frame: dsim's own share of the latency
+        self._entered = 0
         self.state_skips = self.state_skipped = self.stale_gaps = 0
         self._last_state = self._last_arrival = 0
+
+    def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
+        self._entered = time.time_ns()
+        super()._on_frame(sample, sender)
 
     def _apply(self, peer: Peer, incarnation: int, entries: list, frame_t_ns: int | None = None) -> None:
         super()._apply(peer, incarnation, entries, frame_t_ns)
@@ -180,6 +186,7 @@ class RecordingBus(Bus):
             return  # only live frames: merged catch-ups after a repair carry no transit time
         now = time.time_ns()
         self.lat_frame.append(now - frame_t_ns)
+        self.rx_path.append(now - self._entered)
         self.sent_ns.append(frame_t_ns)
         for name, seq, t_ns, _ in entries:
             if name == self.state:
@@ -240,7 +247,7 @@ class RingDsim:
                  "bus_rx_lost": b.rx.lost, "bus_rx_repairs": getattr(b.rx, "repairs", None),
                  "rx_rejected": b.rx.rejected, "state_skips": b.state_skips,
                  "state_skipped": b.state_skipped, "stale_gaps": b.stale_gaps},
-                {"lat": np.asarray(b.lat_frame), "lat_write": np.asarray(b.lat_write)})
+                {"lat": np.asarray(b.lat_frame), "lat_write": np.asarray(b.lat_write), "rx_path": np.asarray(b.rx_path)})
 
 
 class RingZenoh:
@@ -321,7 +328,8 @@ def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
 
 
 def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
-    """50 float64 scalars, all changed every tick: --seconds/2 with 50 × write, then --seconds/2 with write_many."""
+    """50 float64 scalars, all changed every tick: --seconds/2 with 50 × write, then --seconds/2 with write_many,
+    then --seconds/2 of the baseline: the frame write_many would send, encoded and put with plain zenoh."""
     names = [f"s50w.x{k:02d}" for k in range(50)]
     bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a.router), outputs=[Var(n) for n in names])
     counter = itertools.count()
@@ -338,12 +346,20 @@ def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
         bus.end_step()
         return True
 
+    def plain() -> None:
+        v, k = float(next(counter)), next(counter)
+        values = {n: v + j for j, n in enumerate(names)}
+        t = time.time_ns()
+        zpub.put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
+
     tune()
     bus.open()
+    zpub = bus.z.declare_publisher(f"bench/{a.session}/s50z", priority=zenoh.Priority.DATA_HIGH,
+                                   congestion_control=zenoh.CongestionControl.DROP)
     try:
         sleep_until(start_after(sync, many))
         out = {}
-        for label, step in (("write", each), ("write_many", many)):
+        for label, step in (("write", each), ("write_many", many), ("plain_zenoh", plain)):
             tx0 = bus.tx_frames
             stats, late = timed_loop(a.rate, a.seconds / 2, step)
             out[label] = {**stats, "tx_frames": bus.tx_frames - tx0, "lateness_us": dist_us(late)}
@@ -359,6 +375,9 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
                        source="s50w", state="s50w.x00")
     tune()
     bus.open()
+    # the baseline window's frames must go somewhere, as dsim's do: zenoh sends only to matching subscribers
+    plain = bus.z.declare_subscriber(f"bench/{a.session}/s50z",
+                                     zenoh.handlers.Callback(lambda s: s.payload.to_bytes(), indirect=False))
     try:
         t0 = start_after(sync, lambda: bus.rx.frames > 0)
         sleep_until(t0)
@@ -368,6 +387,8 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
         cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
         time.sleep(DRAIN)
         bus.recording = False
+        sleep_until(t0 + 1.5 * a.seconds + DRAIN)  # the writer's plain-zenoh window
+        plain.undeclare()
         sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame),
                      "rx_rejected": bus.rx.rejected},
                     lat=np.asarray(bus.lat_frame), sent=np.asarray(bus.sent_ns))
@@ -524,6 +545,7 @@ def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str,
     }
     if "lat_write" in results[0][1]:
         out["write_to_readable_latency_us"] = dist_us(np.concatenate([a["lat_write"] for _, a in results]))
+        out["receive_path_us"] = dist_us(np.concatenate([a["rx_path"] for _, a in results]))
         for key in ("tx_frames", "deferred", "bus_rx_lost", "bus_rx_repairs", "rx_rejected"):
             values = [d[key] for d, _ in results]
             out[key] = None if None in values else sum(values)
@@ -555,7 +577,9 @@ NOTES = [
     "dsim latency = time.time_ns() just after Bus._apply stored the frame (subclass override, lock still held; "
     "Bus.read does not take the lock, so the value is readable) minus the frame header t_ns set in Bus._send; "
     "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
-    "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit.",
+    "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit. "
+    "receive_path_us is the part spent in dsim on the receiving side: from entering Bus._on_frame (zenoh's "
+    "callback) to the same stored moment (decode, checks against the specs, store).",
     "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
     "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
     "latency = time.time_ns() in the subscriber callback after payload.to_bytes() and unpacking the prefix "
@@ -575,7 +599,10 @@ NOTES = [
     "CPU % is capped by what the scheduler gives and ticks get skipped).",
     "sync50: one writer process owning 50 float64 scalars (state), all changed every tick at --rate: "
     "first --seconds/2 with 50 bus.write calls + end_step, then --seconds/2 with one bus.write_many of 50 + "
-    "end_step; one reader process subscribed to s50w.* that does nothing else; CPU % of each window.",
+    "end_step; then, as the baseline, --seconds/2 in which each tick builds the same 50 values and puts the "
+    "frame write_many would send (codec.encode_frame of the same entries) with a plain zenoh publisher "
+    "(DATA_HIGH/DROP) to a plain subscriber in the reader; one reader process subscribed to s50w.* that does "
+    "nothing else; CPU % of each window.",
     "idle: two dsim.runtime.Process subclasses run through Process.serve() (health thread included, it writes "
     "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven "
     "(rate None), whose input idle10.x never changes; CPU % of each whole process over the window.",
@@ -597,6 +624,7 @@ def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str,
     sync50 = {label: {**writer[label],
                       "reader_latency_us": dist_us(arr["lat"][(arr["sent"] < split) == (label == "write")])}
               for label in ("write", "write_many")}
+    sync50["plain_zenoh"] = writer["plain_zenoh"]
     sync50["reader"] = reader
     idle_out = {"idle10_10hz": idle[0][0], "idleev_event_driven": idle[1][0]}
 
@@ -627,7 +655,8 @@ def print_text(r: dict[str, Any]) -> None:
     print(f"ratio p50 {r['ring']['ratio_p50_dsim_over_baseline']}  tick lateness µs {d['tick_lateness_us']}")
     print(f"cpu % dsim {d['cpu_pct']} zenoh {b['cpu_pct']}  cpu µs/tick dsim {d['cpu_us_per_tick']} "
           f"zenoh {b['cpu_us_per_tick']}  stream {d['stream']}")
-    print(f"sync50 cpu % write {r['sync50']['write']['cpu_pct']} write_many {r['sync50']['write_many']['cpu_pct']}  "
+    print(f"sync50 cpu % write {r['sync50']['write']['cpu_pct']} write_many {r['sync50']['write_many']['cpu_pct']} "
+          f"plain zenoh {r['sync50']['plain_zenoh']['cpu_pct']}  "
           f"idle cpu % {[v['cpu_pct'] for v in r['idle'].values()]}")
     print(f"pass {r['pass']}")
 
@@ -664,7 +693,7 @@ def main(argv: list[str] | None = None) -> int:
             ring.append((kind, run_phase(f"{kind}{k}", [(kind, i) for i in range(a.n)], common(f"r{k}", a.seconds),
                                          a.seconds + DRAIN)[1]))
         s50 = run_phase("sync50", [("sync50-writer", 0), ("sync50-reader", 0)], common("s", a.seconds),
-                        a.seconds + DRAIN)
+                        1.5 * a.seconds + DRAIN)
         idle_s = max(2.0, a.seconds / 2)
         idle = run_phase("idle", [("idle-source", 0), ("idle-sink", 0)], common("i", idle_s), idle_s)[1]
     except KeyboardInterrupt:
