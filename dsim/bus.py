@@ -231,7 +231,7 @@ class Bus:
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
         """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
-        return self.write_many({name: value}, t_ns)[0]
+        return self._commit([self._checked(name, value)], t_ns)[0]
 
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
         """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
@@ -239,13 +239,24 @@ class Bus:
         outputs = self.outputs
         for name, value in values.items():
             spec = outputs.get(name)
-            if spec is None:
-                raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
-                               + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
-            if spec.plain and type(value) is float and isfinite(value):  # spec.encode's first case, without a call
-                checked.append((name, spec.kind, value, value))
+            if spec is not None and spec.plain and type(value) is float and isfinite(value):
+                checked.append((name, spec.kind, value, value))  # _checked's first case, inline: 50 writes a ms
             else:
-                checked.append((name, spec.kind, *spec.encode(value)))
+                checked.append(self._checked(name, value))
+        return self._commit(checked, t_ns)
+
+    def _checked(self, name: str, value: Any) -> tuple[str, str, Any, Any]:
+        """(name, kind, canonical value, wire form) of a write, or VarError."""
+        spec = self.outputs.get(name)
+        if spec is None:
+            raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
+                           + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
+        if spec.plain and type(value) is float and isfinite(value):  # spec.encode's first case, without a call
+            return (name, spec.kind, value, value)
+        return (name, spec.kind, *spec.encode(value))
+
+    def _commit(self, checked: list[tuple[str, str, Any, Any]], t_ns: int | None) -> list[int]:
+        """Store checked writes in the table and in the next frame, with one timestamp; their seqs."""
         t = time.time_ns() if t_ns is None else int(t_ns)
         seqs = []
         with self._lock:
