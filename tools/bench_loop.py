@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""Algorithm 1 off-line against the plant: how close the online optimisation gets, setting by setting.
+
+    python tools/bench_loop.py [--json] [--seeds 1 2 3] [--wandering 150] [--iterations 15] [--noise-cd 0.0012]
+
+No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical` preset, V 15 m/s, rho
+1.225) plus Gaussian scatter of the balance average (default sigma_CL 0.006, sigma_CD 0.0012: an 8 s
+average, processes/balance/noise.py) stands for the measurement. Per seed: a jig sweep of --jig points
+over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
+does (offline.Trainer); then --iterations optimisation samples at --clt, each the search's optimum on
+the newest model (search.py defaults), measured and trained on. Reported per seed: the true drag
+reduction of the best measured sample (report.best_index) and of the last one, as a share of the
+plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
+CD, negative: optimistic). It separates the algorithm from the rig: what it shows, the experiment
+cannot beat. One JSON object; progress on stderr.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from processes.optimiser.domain import Domain  # noqa: E402
+from processes.optimiser.offline import Trainer, physical_predict  # noqa: E402
+from processes.optimiser.report import best_index  # noqa: E402
+from processes.optimiser.search import search  # noqa: E402
+from processes.optimiser.wander import wander  # noqa: E402
+from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
+from processes.windtunnel.optimum import reference  # noqa: E402
+from processes.windtunnel.plant import Plant, TrimError  # noqa: E402
+
+V, RHO = 15.0, 1.225
+
+
+def say(msg: str) -> None:
+    print(f"[bench_loop] {msg}", file=sys.stderr, flush=True)
+
+
+class Rig:
+    """The plant as the experiment sees it: (alpha, u) -> noisy [CL, CD]; the truth is kept aside."""
+
+    def __init__(self, plant: Plant, domain: Domain, noise: tuple[float, float], seed: int) -> None:
+        self.plant, self.domain, self.noise = plant, domain, np.array(noise)
+        self.rng = np.random.default_rng(seed)
+
+    def truth(self, x: np.ndarray) -> np.ndarray | None:
+        try:
+            r = self.plant.evaluate(float(x[0]), self.domain.z(x), V, RHO)
+        except (LiftingLineError, np.linalg.LinAlgError):
+            return None  # past stall: the lifting line has no solution
+        return np.array([r.CL, r.CD])
+
+    def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        y = self.truth(x)
+        return None if y is None else (y + self.rng.normal(0.0, self.noise), y)
+
+
+def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
+    """The drag reduction (%) of a true (CL, CD) against the true jig wing at the same CL."""
+    return 100.0 * (1.0 - CD / plant.trim(CL, np.zeros(len(plant.y_act)), V, RHO).CD)
+
+
+def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict) -> dict:
+    rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
+    trainer = Trainer(domain, seed=seed)
+    jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
+    for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
+        m = rig.measure(x)
+        if m is not None:
+            trainer.add(x, m[0])
+    say(f"seed {seed}: {len(trainer.buffer)} samples before the optimisation")
+    samples, errors = [], []
+    for k in range(a.iterations):
+        r = search(physical_predict(trainer.model, domain), a.clt, domain, seed=seed * 1000 + k)
+        m = rig.measure(r.x)
+        if m is None:
+            continue
+        (CL, CD), (CL_true, CD_true) = m
+        samples.append({"CL": float(CL), "CD": float(CD), "CL_true": float(CL_true), "CD_true": float(CD_true)})
+        errors.append(100.0 * (r.CD / CD_true - 1.0))
+        trainer.add(r.x, m[0])
+    out = {"model_CD_error_pct_median": round(float(np.median(errors)), 2),
+           "model_CD_error_pct_last": round(errors[-1], 2)}
+    for label, s in (("best", samples[best_index(samples, a.clt)]), ("last", samples[-1])):
+        try:
+            red = jig_reduction(plant, s["CL_true"], s["CD_true"])
+        except TrimError:
+            red = float("nan")
+        out[label] = {"reduction_pct": round(red, 3), "CL_error": round(abs(s["CL_true"] - a.clt), 4),
+                      "of_optimum_pct": round(100 * red / optimum["reduction_pct"], 1)}
+    say(f"seed {seed}: best measured {out['best']['of_optimum_pct']}% of the optimum's reduction, "
+        f"last {out['last']['of_optimum_pct']}%, model CD error at its optimum {out['model_CD_error_pct_median']}%")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="one line of JSON (default: indented)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--jig", type=int, default=18)
+    ap.add_argument("--wandering", type=int, default=150)
+    ap.add_argument("--iterations", type=int, default=15)
+    ap.add_argument("--clt", type=float, default=0.65)
+    ap.add_argument("--noise-cl", type=float, default=0.006)
+    ap.add_argument("--noise-cd", type=float, default=0.0012)
+    a = ap.parse_args(argv)
+    if a.iterations < 1 or a.wandering < 1 or a.jig < 2 or min(a.noise_cl, a.noise_cd) < 0:
+        ap.error("need iterations >= 1, wandering >= 1, jig >= 2 and noise >= 0")
+    t0, plant, domain = time.monotonic(), Plant(preset="physical"), Domain()
+    say(f"the plant's optimum at CLt {a.clt}")
+    ref = reference(plant, a.clt, domain.z_max, V, RHO)
+    optimum = {"reduction_pct": ref["reduction_pct"], "CD": ref["CD_opt"], "CD_jig": ref["CD_jig"]}
+    per_seed = {str(s): run_seed(s, a, plant, domain, optimum) for s in a.seeds}
+    shares = [per_seed[str(s)]["best"]["of_optimum_pct"] for s in a.seeds]
+    summary = {"best_of_optimum_pct_median": float(np.median(shares)), "min": min(shares), "max": max(shares),
+               "target_pct": 85.0}
+    result = {"config": {k: v for k, v in vars(a).items() if k != "json"}, "optimum": optimum,
+              "summary": summary, "per_seed": per_seed, "wall_s": round(time.monotonic() - t0, 1)}
+    print(json.dumps(result) if a.json else json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
