@@ -31,7 +31,8 @@ def synthetic(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
 
 def test_replay_training_trains_once_per_sample_from_min_samples():
     x, y = synthetic(40)
-    model, buffer, history = replay_training((x, y), DOMAIN, SIZES, seed=3, min_samples=10)
+    # the networks alone, whose training error falls iteration by iteration (a trend fits the first 10 exactly)
+    model, buffer, history = replay_training((x, y), DOMAIN, SIZES, seed=3, min_samples=10, trend=False, width=1.0)
     assert len(buffer) == 40 and model.calls == len(history) == 40 - 10 + 1
     assert [h["samples"] for h in history] == list(range(10, 41))
     assert [h["iteration"] for h in history] == list(range(1, 32))

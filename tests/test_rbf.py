@@ -8,13 +8,15 @@ import numpy as np
 import pytest
 
 from processes.optimiser.domain import Domain
-from processes.trainer.rbf import GROUPS, OnboardModel
+from processes.trainer.rbf import GROUPS, OnboardModel, trend_features
 
 
-def perturbed(sizes=(3, 4), dim=3, seed=1) -> OnboardModel:
+def perturbed(sizes=(3, 4), dim=3, seed=1, trend=False) -> OnboardModel:
     """A small model with random (nonzero) weights, bias and standardisation, so every gradient is alive."""
     rng = np.random.default_rng(seed)
-    d = OnboardModel(sizes, dim, seed=seed).to_arrays()
+    d = OnboardModel(sizes, dim, seed=seed, trend=trend).to_arrays()
+    if trend:
+        d["trend"] = rng.normal(0.0, 0.3, d["trend"].shape)
     d["log_sigma"] += rng.normal(0.0, 0.2, d["log_sigma"].shape)
     d["weights"] = rng.normal(0.0, 1.0, d["weights"].shape)
     d["bias"] = rng.normal(0.0, 1.0, d["bias"].shape)
@@ -41,8 +43,9 @@ def polar(xn: np.ndarray) -> np.ndarray:
     return np.column_stack((cl, cd))
 
 
-def test_gradients_match_central_differences():
-    model = perturbed()
+@pytest.mark.parametrize("trend", [False, True])
+def test_gradients_match_central_differences(trend):
+    model = perturbed(trend=trend)
     rng = np.random.default_rng(2)
     x, y = rng.uniform(-1, 1, (9, model.dim)), rng.normal(0.0, 1.0, (9, model.n_out))
     _, grad = model.loss_and_gradient(x, y)
@@ -128,11 +131,12 @@ def test_adagrad_state_accumulates_across_calls():
     assert step_fresh > 1.5 * step_kept
 
 
-def test_serialisation_round_trips_exactly():
+@pytest.mark.parametrize("trend", [False, True])
+def test_serialisation_round_trips_exactly(trend):
     rng = np.random.default_rng(8)
     x, xq = rng.uniform(-1, 1, (50, 6)), rng.uniform(-1, 1, (30, 6))
     y = polar(x)
-    model = OnboardModel((12, 18), seed=3)
+    model = OnboardModel((12, 18), seed=3, trend=trend)
     model.predict(xq)  # fill the evaluation cache, which training must refresh
     model.train(x, y, epochs=4)
     blob = io.BytesIO()
@@ -194,3 +198,30 @@ def test_the_model_blob_round_trips_with_its_count_and_domain():
     assert (blob.trained_on, blob.alpha, blob.u) == (42, (-6.0, 8.0), (-10.0, 10.0))
     x = np.random.default_rng(0).uniform(-1, 1, (9, 6))
     np.testing.assert_array_equal(blob.model.predict(x), model.predict(x))
+
+
+def test_the_trend_is_a_ridge_fit_that_the_networks_learn_on_top_of():
+    """polar() is a polynomial inside trend_features' span: the trend alone fits it, the networks learn ~0."""
+    rng = np.random.default_rng(9)
+    x, xq = rng.uniform(-1, 1, (60, 6)), rng.uniform(-1, 1, (200, 6))
+    model = OnboardModel((12, 18), seed=3, trend=True)
+    model.train(x, polar(x))
+    assert model.trend.shape == (trend_features(x[:1]).shape[1], 2) and np.all(model.y_mean == 0.0)
+    np.testing.assert_allclose(model.predict(xq), polar(xq), atol=2e-4)
+    fit = np.linalg.lstsq(trend_features(x), polar(x), rcond=None)[0]  # the ridge is barely felt
+    np.testing.assert_allclose(model.trend, fit, atol=1e-3)
+    for m in range(2):  # each output alone keeps its own trend column
+        np.testing.assert_allclose(model.network(m).predict(xq)[:, 0], model.predict(xq)[:, m], rtol=1e-12)
+
+
+def test_the_trend_generalises_where_the_networks_alone_do_not():
+    """Few samples in six dimensions (the experiment's situation): the trend's error off the samples is a
+    fraction of the networks' alone, on a smooth wing-like function."""
+    rng = np.random.default_rng(10)
+    x, x_val = rng.uniform(-1, 1, (80, 6)), rng.uniform(-1, 1, (400, 6))
+    y, y_val = polar(x), polar(x_val)
+    alone, trended = OnboardModel(seed=0), OnboardModel(seed=0, trend=True, width=2.0)
+    for _ in range(5):
+        alone.train(x, y)
+        trended.train(x, y)
+    assert np.all(trended.rmse(x_val, y_val) < 0.2 * alone.rmse(x_val, y_val))

@@ -7,7 +7,8 @@ No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical
 1.225) plus Gaussian scatter of the balance average (default sigma_CL 0.006, sigma_CD 0.0012: an 8 s
 average, processes/balance/noise.py) stands for the measurement. Per seed: a jig sweep of --jig points
 over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
-does (offline.Trainer); then --iterations optimisation samples at --clt, each the search's optimum on
+does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
+--paper-model: the networks alone); then --iterations optimisation samples at --clt, each the search's optimum on
 the newest model (search.py defaults), measured and trained on. Reported per seed: the true drag
 reduction of the best measured sample (report.best_index) and of the last one, as a share of the
 plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
@@ -74,7 +75,7 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
 
 def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict) -> dict:
     rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
-    trainer = Trainer(domain, seed=seed)
+    trainer = Trainer(domain, seed=seed, trend=not a.paper_model, width=1.0 if a.paper_model else 2.0)
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
     for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
         m = rig.measure(x)
@@ -115,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clt", type=float, default=0.65)
     ap.add_argument("--noise-cl", type=float, default=0.006)
     ap.add_argument("--noise-cd", type=float, default=0.0012)
+    ap.add_argument("--paper-model", action="store_true",
+                    help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
     a = ap.parse_args(argv)
     if a.iterations < 1 or a.wandering < 1 or a.jig < 2 or min(a.noise_cl, a.noise_cd) < 0:
         ap.error("need iterations >= 1, wandering >= 1, jig >= 2 and noise >= 0")

@@ -156,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"default {DEFAULT_PRESET})")
     ap.add_argument("--V", type=float, help="airspeed of the truth, m/s (default: the samples')")
     ap.add_argument("--rho", type=float, help="density of the truth, kg/m³ (default: the samples')")
+    ap.add_argument("--paper-model", action="store_true",
+                    help="the paper's networks alone (no polynomial trend, radii one neuron spacing)")
     ap.add_argument("--sizes", type=int, nargs=2, default=[500, 940], metavar=("CL", "CD"),
                     help="neurons of the CL and CD networks")
     ap.add_argument("--validation", type=float, default=0.25, help="validation fraction")
@@ -170,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     say(f"{len(src.x)} samples ({src.counts}): replaying the training")
     model, buffer, history = replay_training((src.x, src.y), src.domain, tuple(args.sizes), args.seed,
-                                             args.validation)
+                                             args.validation, trend=not args.paper_model,
+                                             width=1.0 if args.paper_model else 2.0)
     if not history:
         print(f"error: {len(src.x)} samples are too few to train", file=sys.stderr)
         return 2

@@ -34,13 +34,13 @@ class Trainer:
 
     def __init__(self, domain: Domain, sizes: Sequence[int] = (500, 940), seed: int = 0,
                  validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
-                 capacity: int = CAPACITY) -> None:
+                 capacity: int = CAPACITY, trend: bool = True, width: float = 2.0) -> None:
         if not 0.0 <= validation_fraction < 1.0:
             raise ValueError(f"validation_fraction {validation_fraction} must be in [0, 1): something must train")
         if min_samples < 1:
             raise ValueError(f"min_samples {min_samples} must be >= 1")
         self.domain, self.validation_fraction, self.min_samples = domain, validation_fraction, min_samples
-        self.model = OnboardModel(sizes, domain.dim, seed=seed)
+        self.model = OnboardModel(sizes, domain.dim, seed=seed, trend=trend, width=width)  # see rbf.py: trend
         self.buffer = ReplayBuffer(capacity, domain.dim, self.model.n_out, domain=domain, seed=seed)
         self.iterations = 0
 
@@ -64,15 +64,15 @@ class Trainer:
 
 
 def replay_training(samples: tuple[np.ndarray, np.ndarray], domain: Domain, sizes: Sequence[int] = (500, 940),
-                    seed: int = 0, validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES
-                    ) -> tuple[OnboardModel, ReplayBuffer, list[dict]]:
+                    seed: int = 0, validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
+                    trend: bool = True, width: float = 2.0) -> tuple[OnboardModel, ReplayBuffer, list[dict]]:
     """Feed samples (x physical (n, dim), y (n, 2)) one by one through a `Trainer`, in order.
 
     Returns the trained model, its buffer and the history: `Trainer.add`'s figures of every iteration."""
     x, y = (np.asarray(a, float) for a in samples)
     if x.ndim != 2 or y.ndim != 2 or len(x) != len(y):
         raise ValueError(f"samples must be x (n, {domain.dim}) and y (n, 2) of one length, got {x.shape}, {y.shape}")
-    trainer = Trainer(domain, sizes, seed, validation_fraction, min_samples)
+    trainer = Trainer(domain, sizes, seed, validation_fraction, min_samples, trend=trend, width=width)
     history = [r for r in (trainer.add(xi, yi) for xi, yi in zip(x, y)) if r is not None]
     return trainer.model, trainer.buffer, history
 

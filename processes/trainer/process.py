@@ -30,6 +30,9 @@ class Trainer(Process):
         "min_samples": 10,  # the first training waits for this many samples
         "capacity": 1000,  # replay buffer size (coverage replacement beyond it)
         "seed": 0,
+        # a polynomial trend the networks learn on top of (rbf.py; false: the paper's networks alone)
+        "trend": True,
+        "width": 2.0,  # the networks' initial radii, in neuron spacings
         "alpha_range": list(Domain.alpha),  # the domain the networks normalise over: as the optimiser's
         "u_range": list(Domain.u),
     }
@@ -52,13 +55,17 @@ class Trainer(Process):
             raise ValueError(f"validation_fraction = {p['validation_fraction']} must be in [0, 1)")
         if not (isinstance(p["min_samples"], int) and 1 <= p["min_samples"] <= p["capacity"]):
             raise ValueError(f"min_samples = {p['min_samples']} must be an integer in 1..capacity")
+        if not isinstance(p["trend"], bool):
+            raise ValueError(f"trend = {p['trend']!r} must be true or false")
+        if not (isinstance(p["width"], (int, float)) and p["width"] > 0):
+            raise ValueError(f"width = {p['width']!r} must be a positive number")
         Domain(tuple(p["alpha_range"]), tuple(p["u_range"]))
 
     def setup(self):
         p = self.p
         self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]))
         self.core = Core(self.domain, tuple(p["sizes"]), p["seed"], p["validation_fraction"], p["min_samples"],
-                         p["capacity"])
+                         p["capacity"], trend=p["trend"], width=float(p["width"]))
         self.seen = 0
 
     def step(self):

@@ -9,10 +9,17 @@ neurons, CD: 940, paper §VI-B). Choices:
   lr = 0.01 then suits CL (~0…1) and CD (~0.02…0.1) alike. The training loss is the sum over outputs
   of the MSE of standardised targets, so the networks still train independently.
 - Radii are trained as s = log σ: σ > 0 always, and Adagrad's steps (~lr at first) are relative.
-- Initialisation (seeded): centres a Latin hypercube over the cube per network, σ the neuron spacing
-  (2^dim / n)^(1/dim), weights and biases zero (the first prediction is the first data's mean). On
-  lifting-line data (165 samples, 40 iterations) this σ gave validation NRMSE 2.7% (CL), 2.4% (CD) of
-  the output range, near the paper's Table II; 3× wider helps CL (1.8%) but hurts CD (4.9%).
+- Initialisation (seeded): centres a Latin hypercube over the cube per network, σ `width` times the
+  neuron spacing (2^dim / n)^(1/dim), weights and biases zero (the first prediction is the first data's
+  mean). On lifting-line data (165 samples, 40 iterations) width 1 gave validation NRMSE 2.7% (CL),
+  2.4% (CD) of the output range, near the paper's Table II; 3× wider helps CL (1.8%) but hurts CD (4.9%).
+- `trend` (not the paper's, which is the networks alone): each `train` call first fits a global
+  polynomial by ridge least squares (`trend_features`: quartic in the first input, alpha; quadratic in
+  the others, with their products with alpha and alpha²), and the networks learn what it leaves. The
+  networks alone are 4–8% optimistic in CD at the optimum they predict, more than the whole morphing
+  benefit, so CMA-ES finds the holes between ~170 samples in six dimensions; with the trend the error
+  there is under 0.6% (tools/bench_loop.py). Width 2 then keeps the networks from learning the
+  balance's scatter as bumps.
 - Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
   so prediction and training take one fused pass: one matrix product for all squared distances,
   one exp, one product with the block weight matrix (n_neurons, n_out).
@@ -30,17 +37,28 @@ from itertools import pairwise
 import numpy as np
 
 GROUPS = ("centres", "log_sigma", "weights", "bias")  # the parameter groups, in the flat vector's order
+RIDGE = 1e-6  # the trend's ridge, per sample, on features of order 1 in the cube
+
+
+def trend_features(x: np.ndarray) -> np.ndarray:
+    """(n, 5 + 4 (dim − 1) + (dim − 1) dim / 2) polynomial features of cube points x (n, dim): 1, a .. a⁴ of
+    the first input a (alpha), and of the others u: u_i, a u_i, a² u_i and u_i u_j (i <= j)."""
+    a, u = x[:, :1], x[:, 1:]
+    i, j = np.triu_indices(u.shape[1])
+    return np.hstack([a ** np.arange(5), u, a * u, a * a * u, u[:, i] * u[:, j]])
 
 
 class OnboardModel:
     """One Gaussian RBF network per output (eq. 10), evaluated and trained by Adagrad (eq. 11) as one."""
 
     def __init__(self, sizes: Sequence[int] = (500, 940), dim: int = 6, *, lr: float = 0.01,
-                 eps: float = 1e-8, seed: int = 0) -> None:
+                 eps: float = 1e-8, seed: int = 0, trend: bool = False, width: float = 1.0) -> None:
         self.sizes = tuple(int(n) for n in sizes)
-        if not self.sizes or min(self.sizes) < 1 or dim < 1 or lr <= 0 or eps <= 0:
-            raise ValueError(f"bad model: sizes {sizes}, dim {dim}, lr {lr}, eps {eps}")
+        if not self.sizes or min(self.sizes) < 1 or dim < 1 or lr <= 0 or eps <= 0 or not width > 0:
+            raise ValueError(f"bad model: sizes {sizes}, dim {dim}, lr {lr}, eps {eps}, width {width}")
         self.dim, self.lr, self.eps, self.seed = dim, float(lr), float(eps), int(seed)
+        # (n_features, n_out) coefficients of the polynomial trend, None without one
+        self.trend = np.zeros((trend_features(np.zeros((1, dim))).shape[1], self.n_out)) if trend else None
         self.calls = 0  # train calls so far: fixes the standardisation and seeds each call's shuffling
         self.owner = np.repeat(np.arange(self.n_out), self.sizes)  # neuron j belongs to output owner[j]
         n = self.n_neurons
@@ -55,7 +73,7 @@ class OnboardModel:
             k = stop - start
             strata = rng.permuted(np.tile(np.arange(k), (dim, 1)), axis=1).T  # one stratum per coordinate
             mu[start:stop] = 2.0 * (strata + rng.random((k, dim))) / k - 1.0
-            s[start:stop] = np.log(2.0 / k ** (1.0 / dim))  # spacing of k points in the cube's volume 2^dim
+            s[start:stop] = np.log(width * 2.0 / k ** (1.0 / dim))  # spacing of k points in the volume 2^dim
 
     @property
     def n_out(self) -> int:
@@ -78,9 +96,13 @@ class OnboardModel:
         if x.ndim == 0 or x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {x.shape}")
         coef, w_out, b_out = self._evaluator()
-        phi = self._exponent(x.reshape(-1, self.dim), coef)
+        flat = x.reshape(-1, self.dim)
+        phi = self._exponent(flat, coef)
         np.exp(phi, out=phi)
-        return (phi @ w_out + b_out).reshape(x.shape[:-1] + (self.n_out,))
+        y = phi @ w_out + b_out
+        if self.trend is not None:
+            y += trend_features(flat) @ self.trend
+        return y.reshape(x.shape[:-1] + (self.n_out,))
 
     def rmse(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(n_out,) root mean square error of the predictions at x against targets y (n, n_out)."""
@@ -96,10 +118,14 @@ class OnboardModel:
         if epochs < 1 or batch_size < 1:
             raise ValueError(f"epochs {epochs} and batch_size {batch_size} must be >= 1")
         if self.calls == 0:
-            self.y_mean = y.mean(axis=0)
+            self.y_mean = y.mean(axis=0) if self.trend is None else np.zeros(self.n_out)  # the trend has a constant
             std = y.std(axis=0)
             self.y_scale = np.where(std > 0, std, 1.0)  # one sample (or constant targets): unit scale
-        t = (y - self.y_mean) / self.y_scale
+        if self.trend is not None:
+            F = trend_features(x)
+            # ridge: well-posed while there are fewer samples than features, and barely felt after
+            self.trend = np.linalg.solve(F.T @ F + RIDGE * len(F) * np.eye(F.shape[1]), F.T @ y)
+        t = self._targets(x, y)
         rng = np.random.default_rng((self.seed, self.calls))
         for _ in range(epochs):
             order = rng.permutation(len(x))
@@ -114,7 +140,7 @@ class OnboardModel:
     def loss_and_gradient(self, x: np.ndarray, y: np.ndarray) -> tuple[float, dict[str, np.ndarray]]:
         """The training loss at x, y (sum over outputs of the standardised MSE) and its gradient per group."""
         x, y = self._check_data(x, y)
-        loss, g = self._loss_grad(x, (y - self.y_mean) / self.y_scale)
+        loss, g = self._loss_grad(x, self._targets(x, y))
         return loss, {name: a.copy() for name, a in zip(GROUPS, self._split(g))}
 
     def network(self, m: int) -> OnboardModel:
@@ -125,6 +151,8 @@ class OnboardModel:
             d[name], d["G_" + name] = d[name][start:stop], d["G_" + name][start:stop]
         for name in ("bias", "G_bias", "y_mean", "y_scale"):
             d[name] = d[name][m:m + 1]
+        if "trend" in d:
+            d["trend"] = d["trend"][:, m:m + 1]
         d["sizes"] = d["sizes"][m:m + 1]
         return self.from_arrays(d)
 
@@ -132,6 +160,7 @@ class OnboardModel:
         """The whole state as named arrays (copies), for publishing; `from_arrays` rebuilds it exactly."""
         d = {name: a.copy() for name, a in zip(GROUPS, self._split(self._theta))}
         d |= {"G_" + name: a.copy() for name, a in zip(GROUPS, self._split(self._G))}
+        d |= {} if self.trend is None else {"trend": self.trend.copy()}
         return d | {"sizes": np.array(self.sizes), "y_mean": self.y_mean.copy(), "y_scale": self.y_scale.copy(),
                     "lr_eps": np.array([self.lr, self.eps]), "seed_calls": np.array([self.seed, self.calls])}
 
@@ -139,16 +168,22 @@ class OnboardModel:
     def from_arrays(cls, d: dict[str, np.ndarray]) -> OnboardModel:
         """The model `to_arrays` described: same predictions, same continued training."""
         (lr, eps), (seed, calls) = d["lr_eps"], d["seed_calls"]
-        model = cls(d["sizes"].tolist(), np.shape(d["centres"])[1], lr=lr, eps=eps, seed=seed)
+        model = cls(d["sizes"].tolist(), np.shape(d["centres"])[1], lr=lr, eps=eps, seed=seed, trend="trend" in d)
         state = dict(zip(GROUPS, model._split(model._theta)))
         state |= {"G_" + name: a for name, a in zip(GROUPS, model._split(model._G))}
         state |= {"y_mean": model.y_mean, "y_scale": model.y_scale}
+        state |= {} if model.trend is None else {"trend": model.trend}
         for key, dst in state.items():
             if np.shape(d[key]) != dst.shape:
                 raise ValueError(f"{key} has shape {np.shape(d[key])}, expected {dst.shape}")
             dst[...] = d[key]
         model.calls = int(calls)
         return model
+
+    def _targets(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """What the networks learn: y less the trend (if any), standardised."""
+        r = y if self.trend is None else y - trend_features(x) @ self.trend
+        return (r - self.y_mean) / self.y_scale
 
     def _blocks(self) -> list[tuple[int, int]]:
         ends = np.cumsum((0,) + self.sizes).tolist()
