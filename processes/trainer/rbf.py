@@ -32,6 +32,7 @@ float64 throughout: float32 breaks the optimiser's 1e-6 stop rule (DESIGN §6).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 from itertools import pairwise
 
 import numpy as np
@@ -44,8 +45,17 @@ def trend_features(x: np.ndarray) -> np.ndarray:
     """(n, 5 + 4 (dim − 1) + (dim − 1) dim / 2) polynomial features of cube points x (n, dim): 1, a .. a⁴ of
     the first input a (alpha), and of the others u: u_i, a u_i, a² u_i and u_i u_j (i <= j)."""
     a, u = x[:, :1], x[:, 1:]
-    i, j = np.triu_indices(u.shape[1])
-    return np.hstack([a ** np.arange(5), u, a * u, a * a * u, u[:, i] * u[:, j]])
+    i, j = _pairs(u.shape[1])
+    return np.hstack([a ** _POWERS, u, a * u, a * a * u, u[:, i] * u[:, j]])
+
+
+_POWERS = np.arange(5)
+
+
+@cache
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) with i <= j < n: computing them costs as much as the rest of trend_features."""
+    return np.triu_indices(n)
 
 
 class OnboardModel:
