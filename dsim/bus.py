@@ -240,7 +240,7 @@ class Bus:
         for name, value in values.items():
             spec = outputs.get(name)
             if spec is not None and spec.plain and type(value) is float and isfinite(value):
-                checked.append((name, spec.kind, value, value))  # _checked's first case, inline: 50 writes a ms
+                checked.append((name, spec.kind, value, value))  # spec.encode's first case, inline: 50 writes a ms
             else:
                 checked.append(self._checked(name, value))
         return self._commit(checked, t_ns)
@@ -251,8 +251,6 @@ class Bus:
         if spec is None:
             raise VarError(f"{name} = {value!r:.60} refused: not an output of {self.process}"
                            + (f" (owned by {self._owner[name]})" if name in self._owner else ""))
-        if spec.plain and type(value) is float and isfinite(value):  # spec.encode's first case, without a call
-            return (name, spec.kind, value, value)
         return (name, spec.kind, *spec.encode(value))
 
     def _commit(self, checked: list[tuple[str, str, Any, Any]], t_ns: int | None) -> list[int]:

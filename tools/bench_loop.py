@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from processes.optimiser.domain import Domain  # noqa: E402
-from processes.optimiser.offline import Trainer, physical_predict  # noqa: E402
+from processes.optimiser.offline import PAPER_MODEL, Trainer, physical_predict  # noqa: E402
 from processes.optimiser.report import best_index  # noqa: E402
 from processes.optimiser.search import search  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
@@ -75,7 +75,7 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
 
 def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict) -> dict:
     rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
-    trainer = Trainer(domain, seed=seed, trend=not a.paper_model, width=1.0 if a.paper_model else 2.0)
+    trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {}))
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
     for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
         m = rig.measure(x)

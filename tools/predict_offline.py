@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from dsim.recording import Recording  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
-from processes.optimiser.offline import predict_optima, replay_training  # noqa: E402
+from processes.optimiser.offline import PAPER_MODEL, predict_optima, replay_training  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import DEFAULT_PRESET, PRESETS, Plant, TrimError  # noqa: E402
@@ -172,8 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     say(f"{len(src.x)} samples ({src.counts}): replaying the training")
     model, buffer, history = replay_training((src.x, src.y), src.domain, tuple(args.sizes), args.seed,
-                                             args.validation, trend=not args.paper_model,
-                                             width=1.0 if args.paper_model else 2.0)
+                                             args.validation, **(PAPER_MODEL if args.paper_model else {}))
     if not history:
         print(f"error: {len(src.x)} samples are too few to train", file=sys.stderr)
         return 2

@@ -22,6 +22,7 @@ from .search import Predict, search
 
 MIN_SAMPLES = 10  # the first training waits for this many samples
 CAPACITY = 1000  # replay buffer size: more than an experiment measures (the paper never filled it)
+PAPER_MODEL = {"trend": False, "width": 1.0}  # Trainer options for the paper's networks alone (rbf.py: trend)
 
 
 def physical_predict(model: OnboardModel, domain: Domain) -> Predict:
