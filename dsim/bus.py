@@ -33,6 +33,7 @@ log = logging.getLogger("dsim.bus")
 
 QUERY_TIMEOUT = 2.0
 PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
+DISCOVERY_RETRY_S, DISCOVERY_RETRIES = 0.2, 50  # a meta query nobody answered yet is asked again, for ~10 s
 BURST = 2.0  # frames the sync engine may send back to back before the rate limit applies
 HEADROOM = 1.25  # the limit is 1.25 frames per sync period on average
 
@@ -64,6 +65,7 @@ class Peer:
     subscribed: bool = False
     syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
     pending: deque = field(default_factory=lambda: deque(maxlen=PENDING_FRAMES))
+    retries: int = 0  # meta queries in a row that nobody answered
 
 
 def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
@@ -602,6 +604,17 @@ class Bus:
             else:
                 self._reject(f"meta of {process} unusable: {m!r:.200}")
         if not replies:
+            # A frame or a liveliness token can arrive before the route to the owner's queryable does; without
+            # a retry, a peer that then falls silent would stay undiscovered and its held frames unapplied.
+            with self._lock:
+                peer = self._peers.get(process)
+                retry = peer is not None and peer.alive and peer.retries < DISCOVERY_RETRIES
+                if retry:
+                    peer.retries += 1
+            if retry and not self._closed.is_set():
+                timer = threading.Timer(DISCOVERY_RETRY_S, self._tasks.put, (process,))
+                timer.daemon = True
+                timer.start()
             return
         meta = replies[0]
         specs = {}
@@ -623,7 +636,7 @@ class Bus:
                     del specs[name]
             for name in specs:
                 self._owner[name] = process
-            peer.specs, peer.meta = specs, meta
+            peer.specs, peer.meta, peer.retries = specs, meta, 0
             peer.streams = frozenset(n for n, v in specs.items() if v.kind == "stream" and self._wants(n))
             peer.host = str(meta.get("host", peer.host))
             peer.incarnation = int(meta.get("incarnation", -1))
