@@ -399,11 +399,26 @@ class Bus:
         with self._lock:
             return sorted(self._table)
 
+    def owner(self, name: str) -> str | None:
+        """The process that owns `name`: this one, a discovered peer, or None (unknown so far)."""
+        return self.process if name in self.outputs else self._owner.get(name)
+
     def spec(self, name: str) -> Var | None:
         if name in self.outputs:
             return self.outputs[name]
         owner = self._owner.get(name)
         return self._peers[owner].specs.get(name) if owner else None
+
+    def request_set(self, process: str, name: str, value: Any, timeout: float = QUERY_TIMEOUT) -> dict[str, Any]:
+        """Ask `process`, the owner of `name`, to set it (its set queryable, as `dsim set`): the owner's answer
+        {ok, var, seq, value}. VarError carries a refusal, or says that the owner did not answer."""
+        replies = self.query(keys.setter(self.session_name, process), {"var": name, "value": value}, timeout)
+        if not replies:
+            raise VarError(f"{process} (owner of {name}) did not answer the set request within {timeout:g} s")
+        ok, answer = replies[0]
+        if not ok:
+            raise VarError(f"{process} refused: {answer}")
+        return answer
 
     def peers(self) -> dict[str, Peer]:
         with self._lock:

@@ -16,7 +16,7 @@ import zenoh
 from . import __version__, keys
 from .bus import Bus, Sample
 from .config import Config, ConfigError, Host, load
-from .spec import Var
+from .spec import Var, VarError
 
 DISCOVERY_S = 1.5
 
@@ -255,12 +255,10 @@ def cmd_set(args: argparse.Namespace) -> int:
     try:
         spec, meta = find_var(bus, args.var)
         value = parse_value(args.value, spec)
-        replies = bus.query(keys.setter(bus.session_name, meta["process"]), {"var": args.var, "value": value})
-        if not replies:
-            raise CliError(f"{meta['process']} (owner of {args.var}) did not answer")
-        ok, answer = replies[0]
-        if not ok:
-            raise CliError(f"{meta['process']} refused: {answer}")
+        try:
+            answer = bus.request_set(meta["process"], args.var, value)
+        except VarError as exc:
+            raise CliError(str(exc)) from None
         print(f"{meta['process']}: {args.var} = {show(answer['value'])} (seq {answer['seq']})")
         return 0
     finally:

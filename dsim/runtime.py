@@ -17,7 +17,7 @@ import numpy as np
 
 from .bus import Bus, Sample
 from .rate import RateLoop, lower_timer_slack
-from .spec import Var
+from .spec import Var, VarError
 
 log = logging.getLogger("dsim.runtime")
 HEALTH_PERIOD = 0.5
@@ -138,6 +138,14 @@ class Process:
 
     def wait(self, name: str, newer_than: int | None = None, timeout: float | None = None) -> Sample | None:
         return self.bus.wait(name, newer_than, timeout)
+
+    def request_set(self, name: str, value: Any) -> dict[str, Any]:
+        """Set another process's settable variable through its owner (as `dsim set` does); the owner's answer.
+        VarError when the owner is unknown (not yet discovered: read one of its variables first), refuses or is silent."""
+        owner = self.bus.owner(name)
+        if owner is None:
+            raise VarError(f"cannot set {name}: its owner is not known to {self.name} (no frame of it seen yet)")
+        return self.bus.request_set(owner, name, value)
 
     def sleep(self, seconds: float) -> bool:
         """Sleep unless asked to stop; False when stopping."""
