@@ -10,6 +10,7 @@ import pytest
 from processes.balance import PROCESS as Balance
 from processes.balance.frame import to_balance, to_wind
 from processes.balance.noise import BalanceNoise, ChannelNoise, average_std
+from processes.balance.sim import SimBalance
 
 
 def test_frame_rotation_round_trip_and_signs():
@@ -54,10 +55,31 @@ def test_the_default_noise_gives_the_assumed_40s_scatter():
     assert average_std(chans[0], 40.0) / qS == pytest.approx(0.0008, rel=0.1)  # sigma_CD
 
 
+class _Rig:
+    """What SimBalance reads from the bus: a still wing and the tunnel at speed V."""
+
+    def __init__(self, V: float) -> None:
+        self.vars = {"truth.lift": 0.0, "truth.drag": 0.0, "truth.moment": 0.0, "truth.alpha": 0.0,
+                     "tunnel.V": V, "tunnel.rho": 1.225}
+
+    def value(self, name, default=None):
+        return self.vars.get(name, default)
+
+
+@pytest.mark.parametrize("V, scale", [(0.0, 0.0), (15.0, 1.0), (7.5, 0.25)])
+def test_the_flow_part_of_the_noise_goes_with_the_dynamic_pressure(V, scale):
+    chans = [ChannelNoise(white=0.1, vibration=0.5, slow=0.3, drift_per_s=1e-3)] * 3
+    electrical, flow = BalanceNoise(chans, 1000.0, seed=2).parts(5000)
+    got = SimBalance(_Rig(V), chans, 1000.0, seed=2, q_ref=0.5 * 1.225 * 15.0**2).samples(5000)
+    assert got == pytest.approx(electrical + scale * flow)  # wind off (V 0): white noise and drift only
+    assert np.std(got[:, 0] - electrical[:, 0]) == pytest.approx(scale * np.std(flow[:, 0]))
+
+
 @pytest.mark.parametrize("change, words", [
     ({"white": [0.5, -1.0, 0.1]}, "Fy.white = -1.0 must be >= 0"),
     ({"slow": [1, 2]}, "slow = [1, 2] must be a list of 3 numbers"),
     ({"mode_zeta": 1.5}, "mode_zeta in (0, 1)"),
+    ({"q_ref_pa": 0}, "q_ref_pa = 0 must be > 0"),
 ])
 def test_bad_balance_parameters_are_named(change, words):
     with pytest.raises(ValueError, match=re.escape(words)):

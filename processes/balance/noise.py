@@ -8,6 +8,10 @@ Four parts per channel, each a parameter:
   process of std `slow` and correlation time `slow_tau_s`;
 - a linear zero drift `drift_per_s`.
 
+Vibration and the slow part are the flow's (`parts`): their std is given at a reference dynamic
+pressure, and the sim driver scales them by q∞ / q_ref, so that wind off only the white noise and the
+drift remain, as in a wind-off zero.
+
 Averaging removes the white and vibration parts quickly and the slow part only as sqrt(2 tau / T), so
 a shorter average is always noisier, never quieter. The defaults are chosen so that a 40 s average of
 the lift and drag of the jig shape at 15 m/s scatters by about sigma_CL ≈ 0.004 and sigma_CD ≈ 0.0008
@@ -72,8 +76,14 @@ class BalanceNoise:
             self._res.append((b, den, np.zeros(2)))
 
     def sample(self, n: int) -> np.ndarray:
-        """The next n samples, shape (n, channels)."""
-        out = np.empty((n, len(self.ch)))
+        """The next n samples, shape (n, channels): the electrical and the flow parts at the reference flow."""
+        electrical, flow = self.parts(n)
+        return electrical + flow
+
+    def parts(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next n samples as two (n, channels) parts: electrical (white noise and drift), and flow
+        (vibration and the slow wander), which the flow drives: its std is given at the reference flow."""
+        electrical, flow = np.empty((n, len(self.ch))), np.empty((n, len(self.ch)))
         t = self.t + np.arange(1, n + 1) / self.fs
         for k, c in enumerate(self.ch):
             b, a, scale, zi = self._ou[k]
@@ -82,6 +92,7 @@ class BalanceNoise:
             bv, av, zv = self._res[k]
             vib, zv = lfilter(bv, av, self.rng.standard_normal(n), zi=zv)
             self._res[k] = (bv, av, zv)
-            out[:, k] = c.white * self.rng.standard_normal(n) + c.vibration * vib + slow + c.drift_per_s * t
+            electrical[:, k] = c.white * self.rng.standard_normal(n) + c.drift_per_s * t
+            flow[:, k] = c.vibration * vib + slow
         self.t = float(t[-1])
-        return out
+        return electrical, flow

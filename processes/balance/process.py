@@ -30,13 +30,14 @@ class Balance(Process):
         "drift_per_s": [1e-4, 1e-4, 0.0],
         "mode_hz": 14.0,
         "mode_zeta": 0.04,
+        "q_ref_pa": 137.8,  # the dynamic pressure at which vibration and slow are given (15 m/s, 1.225 kg/m³)
         "seed": 3,
     }
     outputs = (
         Var("balance.F", shape=(3,), unit="N, N, N m", kind="stream",
             description="[Fx, Fy, Mz] in the balance frame: x along the chord, y normal, z spanwise"),
     )
-    sim_inputs = ("truth.lift", "truth.drag", "truth.moment", "truth.alpha")
+    sim_inputs = ("truth.lift", "truth.drag", "truth.moment", "truth.alpha", "tunnel.V", "tunnel.rho")
 
     @classmethod
     def channels(cls, p) -> list[ChannelNoise]:
@@ -55,6 +56,8 @@ class Balance(Process):
             ch.check(name)
         if not p["fs_hz"] > 0:
             raise ValueError(f"fs_hz = {p['fs_hz']} must be > 0")
+        if not p["q_ref_pa"] > 0:
+            raise ValueError(f"q_ref_pa = {p['q_ref_pa']} must be > 0")
 
     def setup(self):
         from .sim import SimBalance
@@ -64,7 +67,7 @@ class Balance(Process):
         if self.block < 1 or abs(self.block * self.rate_hz - fs) > 1e-6 * fs:
             raise ValueError(f"fs_hz = {fs:g} is not a whole number of samples per tick at {self.rate_hz:g} Hz")
         self.dt_ns = round(1e9 / fs)
-        self.dev = SimBalance(self, self.channels(self.p), fs, self.p["seed"])
+        self.dev = SimBalance(self, self.channels(self.p), fs, self.p["seed"], self.p["q_ref_pa"])
 
     def step(self):
         now = time.time_ns()

@@ -136,7 +136,9 @@ class SectionTable:
         """Contract the z/c and Re axes for each station: curves over alpha only."""
         iz, tz = _locate(self.z[0], self.dz, len(self.z), z_over_c)
         wz, _ = _catmull_rom(tz)  # (N, 4)
-        lr = np.clip(np.log(np.asarray(re, float)), self.log_re[0], self.log_re[-1])
+        # the table's lowest Re below it (a wind-off zero has Re 0, and log 0 would warn)
+        lr = np.log(np.maximum(np.asarray(re, float), self.re[0]))
+        lr = np.minimum(lr, self.log_re[-1])
         ir = np.clip(np.searchsorted(self.log_re, lr) - 1, 0, len(self.re) - 2)
         tr = (lr - self.log_re[ir]) / (self.log_re[ir + 1] - self.log_re[ir])
         zi = iz[:, None] + np.arange(4)  # padded z nodes
