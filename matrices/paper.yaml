@@ -4,6 +4,9 @@
 name: paper
 settle_s: 1.0
 average_s: 8.0
+# wind-off zeros of the balance before the first sample and every 20 samples: its zero drifts (about
+# 0.2 N over the run at the rig's default drift), which would bias CL by ~0.003 by the end
+zero: {every: 20, settle_s: 2.0, average_s: 8.0}
 phases:
   - baseline: {psi: {from: -18, to: 16, step: 2}}   # 18 table angles
   - misalignment: {alpha0_theory: -6.246}

@@ -11,12 +11,14 @@ import pytest
 
 from dsim.recording import read_recording
 from processes.optimiser.matrix import MatrixError, parse_matrix
+from processes.optimiser.reduction import ZeroDrift
 from tests.test_rig import TWINS
 
 TINY = """\
 name: tiny
 settle_s: 0.2
 average_s: 0.4
+zero: {every: 4, settle_s: 0.1, average_s: 0.4}
 phases:
   - baseline: {psi: [-8, -6, -4, -2, 0, 2]}
   - misalignment: {alpha0_theory: -6.246}
@@ -28,7 +30,12 @@ phases:
 def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     (tmp_path / "tiny.yaml").write_text(TINY)
     runs = tmp_path / "runs"
-    u = up(TWINS.rstrip(" ") + f"""\
+    # a balance that drifts fast (0.05 N/s: about 2 N over the run) and a tunnel that stops and starts in
+    # a fraction of a second, so that the wind-off zeros (one before every 4 samples) have work to do
+    twins = TWINS.replace("drift_per_s: [0.0, 0.0, 0.0]", "drift_per_s: [0.05, 0.05, 0.0]").replace(
+        "tunnel: {module: processes.tunnel}", "tunnel: {module: processes.tunnel, params: {tau_s: 0.1}}")
+    assert twins != TWINS
+    u = up(twins.rstrip(" ") + f"""\
     vision: {{module: processes.vision}}
     control: {{module: processes.control, params: {{stale_s: 0.5}}}}  # slack for a loaded CI machine
     trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
@@ -42,6 +49,15 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     (run,) = [d for d in runs.iterdir() if d.is_dir()]
     samples = [json.loads(line) for line in (run / "samples.jsonl").read_text().splitlines()]
     assert [s["phase"] for s in samples] == ["baseline"] * 6 + ["wandering"] * 8 + ["optimisation"] * 2
+    zeros = [json.loads(line) for line in (run / "zeros.jsonl").read_text().splitlines()]
+    assert [z["before_sample"] for z in zeros] == [0, 4, 8, 12] and all(z["V"] < 0.5 for z in zeros)
+    t, Fx = np.array([z["t"] for z in zeros]), np.array([z["F"][0] for z in zeros])
+    assert np.polyfit(t, Fx, 1)[0] == pytest.approx(0.05, rel=0.25)  # the zeros see the drift
+    for s in samples:  # each sample has the zero of its time, from the zeros before it, taken off
+        drift = ZeroDrift(3)
+        for z in zeros[:sum(z["before_sample"] <= s["i"] for z in zeros)]:
+            drift.add(z["t"], z["F"])
+        assert s["F_zero"] == pytest.approx(drift.offset(s["t_average"]).tolist())
     eps = json.loads((run / "misalignment.json").read_text())["eps"]
     assert abs(eps - 1.6) < 0.3  # the turntable twin's hidden eps_true, from 6 points of 0.4 s
     for s in samples[6:]:  # commanded through eps: the table went to alpha - eps
@@ -55,8 +71,10 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     training = [json.loads(line) for line in (run / "training.jsonl").read_text().splitlines()]
     taught = sum(-6.0 <= s["psi"] + eps <= 8.0 for s in samples[:6]) + 8 + 2  # the sweep inside the domain
     assert training and training[-1]["trained_on"] == taught  # the final model has learnt every sample
-    for name in ("report.md", "summary.json", "model.npz", "baseline.json", "fig12_polar.png"):
+    for name in ("report.md", "summary.json", "model.npz", "baseline.json", "fig12_polar.png", "fig_zero_drift.png"):
         assert (run / name).stat().st_size > 0, name
+    assert json.loads((run / "summary.json").read_text())["zeros"]["count"] == 4
+    assert "## Balance zero (wind-off zeros)" in (run / "report.md").read_text()
     assert "optimiser: done" in u.output()
     recorded = read_recording(str(run / "recording.mcap"))  # moved into the run when the session stopped
     assert len(recorded["opt.sample"]) == taught and len(recorded["balance.F"]) > 1000 * 0.4 * 16
@@ -71,6 +89,9 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     ({"phases": [{"optimisation": {"CLt": 0.5, "samples": 3, "sigma": 1}}]}, r"unknown keys \['sigma'\]"),
     ({"phases": [{"wander": {}}]}, "each phase is one of"),
     ({"phases": [{"baseline": {"psi": [0]}}], "average_s": 0}, "average_s = 0"),
+    ({"phases": [{"baseline": {"psi": [0]}}], "zero": {"average_s": 5}}, "zero: must be a mapping with every"),
+    ({"phases": [{"baseline": {"psi": [0]}}], "zero": {"every": 0}}, "zero: every = 0"),
+    ({"phases": [{"baseline": {"psi": [0]}}], "zero": {"every": 5, "V": 0}}, "zero: must be a mapping"),
 ])
 def test_matrix_errors_name_the_phase_and_key(data, message):
     with pytest.raises(MatrixError, match=message):

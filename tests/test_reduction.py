@@ -11,7 +11,8 @@ from processes.balance.frame import to_balance
 from processes.balance.noise import BalanceNoise, ChannelNoise, average_std
 from processes.optimiser.domain import Domain
 from processes.optimiser.misalignment import estimate_misalignment, zero_lift_line
-from processes.optimiser.reduction import AREA_M2, JigPolar, RunningMean, coefficients, drag_reduction, dynamic_pressure
+from processes.optimiser.reduction import (AREA_M2, JigPolar, RunningMean, ZeroDrift, coefficients, drag_reduction,
+                                          dynamic_pressure)
 from processes.optimiser.wander import sampling_box, wander
 from processes.windtunnel.plant import Plant
 
@@ -278,3 +279,42 @@ def test_wander_spreads_better_than_uniform_sampling_and_tours_short():
         tour = d.normalise(wander(d, 150, seed))
         assert np.allclose(np.sort(tour, axis=0), np.sort(xn, axis=0))  # the same points, reordered
         assert path_length(tour) < 0.6 * path_length(xn)
+
+
+def test_zero_drift_is_nil_then_the_mean_then_the_line_through_the_zeros():
+    drift = ZeroDrift(3)
+    assert np.array_equal(drift.offset(5.0), np.zeros(3))  # no zero taken: nothing to correct
+    truth = lambda t: np.array([0.2, -0.1, 0.0]) + np.array([1e-3, 2e-3, 0.0]) * t  # noqa: E731
+    for t in (0.0, 100.0):
+        drift.add(t, truth(t))
+    assert drift.offset(1000.0) == pytest.approx(truth(50.0))  # two zeros: their mean, wherever t is
+    drift.add(200.0, truth(200.0) + [0.01, -0.01, 0.0])
+    # three: the line where its slope stands out of the scatter (Fx, Fy), the mean where it does not (Mz)
+    assert drift.rate() == pytest.approx([1.05e-3, 1.95e-3, 0.0])
+    assert drift.offset(400.0) == pytest.approx([0.91 / 3 + 1.05e-3 * 300, 0.29 / 3 + 1.95e-3 * 300, 0.0])
+
+
+def test_zero_drift_keeps_the_mean_while_the_scatter_could_make_the_slope():
+    rng = np.random.default_rng(4)
+    drift = ZeroDrift(1)
+    for t in np.arange(0.0, 1000.0, 200.0):
+        drift.add(t, [0.05 + 0.06 * rng.standard_normal()])  # no drift, 20 s zeros' scatter
+    assert drift.rate()[0] == 0.0
+
+
+def test_zero_drift_line_averages_the_scatter_of_many_zeros():
+    rng = np.random.default_rng(4)
+    drift = ZeroDrift(1)
+    T = np.arange(0.0, 4000.0, 200.0)
+    for t in T:
+        drift.add(t, [0.05 + 1e-4 * t + 0.06 * rng.standard_normal()])  # the default drift, 20 s zeros' scatter
+    # twenty zeros: the line's error at the last one is well under one zero's scatter (0.06 N)
+    assert drift.rate()[0] == pytest.approx(1e-4, rel=0.3)
+    assert abs(drift.offset(T[-1])[0] - (0.05 + 1e-4 * T[-1])) < 0.04
+
+
+@pytest.mark.parametrize("t, F, message", [(np.nan, [0, 0, 0], "finite"), (1.0, [0, np.inf, 0], "finite"),
+                                           (1.0, [0, 0], "size")])
+def test_zero_drift_refuses_a_bad_zero(t, F, message):
+    with pytest.raises(ValueError, match=message):
+        ZeroDrift(3).add(t, F)

@@ -9,7 +9,8 @@
       - wandering: {samples: 60, seed: 1}                 # pseudo-random inputs (fraction / bounds)
       - optimisation: {CLt: 0.65, samples: 15}            # Algorithm 1
 
-Every phase may override settle_s and average_s. `load_matrix` checks everything and names the phase
+Every phase may override settle_s and average_s. An optional `zero: {every: 20, settle_s: 2, average_s: 20}`
+takes wind-off zeros of the balance (its drift) before the first sample and then every `every` samples. `load_matrix` checks everything and names the phase
 and key of any mistake.
 """
 
@@ -45,10 +46,19 @@ class Phase:
 
 
 @dataclass(frozen=True)
+class Zero:
+    """Wind-off zeros of the balance: one before the first sample, then one every `every` samples."""
+    every: int
+    settle_s: float = 2.0  # after the wind is off (and again after it is back on)
+    average_s: float = 20.0  # the zero's average
+
+
+@dataclass(frozen=True)
 class Matrix:
     name: str
     phases: tuple[Phase, ...]
     source: dict[str, Any] = field(repr=False, compare=False)
+    zero: Zero | None = None
 
     @property
     def samples(self) -> int:
@@ -89,9 +99,9 @@ def parse_matrix(data: Any, name: str = "matrix") -> Matrix:
     """A Matrix from the YAML's data; MatrixError names the phase and key that is wrong."""
     if not isinstance(data, dict):
         raise MatrixError(f"{name}: the matrix must be a mapping with phases (got {type(data).__name__})")
-    unknown = set(data) - {"name", "settle_s", "average_s", "phases"}
+    unknown = set(data) - {"name", "settle_s", "average_s", "zero", "phases"}
     if unknown:
-        raise MatrixError(f"{name}: unknown keys {sorted(unknown)} (known: name, settle_s, average_s, phases)")
+        raise MatrixError(f"{name}: unknown keys {sorted(unknown)} (known: name, settle_s, average_s, zero, phases)")
     settle = _number(name, "settle_s", data.get("settle_s", 1.0), 0.0, 600.0)
     average = _number(name, "average_s", data.get("average_s", 2.0), 0.01, 600.0)
     raw = data.get("phases")
@@ -136,7 +146,19 @@ def parse_matrix(data: Any, name: str = "matrix") -> Matrix:
     kinds = [p.kind for p in phases]
     if "misalignment" in kinds and "baseline" not in kinds[:kinds.index("misalignment")]:
         raise MatrixError(f"{name}: misalignment estimates eps from a baseline sweep, so a baseline must come first")
-    return Matrix(str(data.get("name", name)), tuple(phases), data)
+    return Matrix(str(data.get("name", name)), tuple(phases), data, _zero(name, data.get("zero")))
+
+
+def _zero(name: str, opts: Any) -> Zero | None:
+    if opts is None:
+        return None
+    where = f"{name}: zero"
+    if not isinstance(opts, dict) or "every" not in opts or set(opts) - {"every", "settle_s", "average_s"}:
+        raise MatrixError(f"{where}: must be a mapping with every (samples between zeros) and optionally "
+                          f"settle_s, average_s (got {opts!r})")
+    return Zero(_integer(where, "every", opts["every"], 1, 100000),
+                _number(where, "settle_s", opts.get("settle_s", 2.0), 0.0, 600.0),
+                _number(where, "average_s", opts.get("average_s", 20.0), 0.01, 600.0))
 
 
 def load_matrix(path: str | Path) -> Matrix:

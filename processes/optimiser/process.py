@@ -10,8 +10,10 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 - wandering: space-filling pseudo-random (alpha, u) within the box and the TE limit;
 - optimisation: for each sample, the newest model that has learnt every sample so far is searched by
   CMA-ES (search.py) for the CLt, and its best (alpha, u) is measured.
-The run's record goes to `runs/<id>/` (samples.jsonl, baseline.json, misalignment.json, training.jsonl,
-model.npz, run.json) and, at the end, its report (report.py). The optimiser never reads truth.*.
+With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
+samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
+before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
+zeros.jsonl, baseline.json, misalignment.json, training.jsonl, model.npz, run.json) and, at the end, its report (report.py). The optimiser never reads truth.*.
 """
 
 from __future__ import annotations
@@ -34,16 +36,19 @@ from .domain import Domain
 from .matrix import Matrix, Phase, load_matrix
 from .misalignment import estimate_misalignment
 from .offline import physical_predict
-from .reduction import RunningMean, coefficients, dynamic_pressure
+from .reduction import RunningMean, ZeroDrift, coefficients, dynamic_pressure
 from .search import search
 from .wander import wander
 
+V_OFF = 0.2  # m/s: the wind counts as off (a wind-off zero) below this
+V_BACK = 0.01  # the wind is back on within this fraction of its set point
 SAMPLE_FIELDS = ("alpha", "u1", "u2", "u3", "u4", "u5", "CL", "CD")
 
 
 class Optimiser(Process):
     rate = None
-    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho", "vision.z",
+    inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho", "tunnel.V_set",
+              "vision.z",
               "control.z_ref", "control.settled", "control.status", "trainer.model", "trainer.figures")
     params = {
         "matrix": "matrices/quick.yaml",  # the test matrix (relative paths: from the working directory)
@@ -62,7 +67,7 @@ class Optimiser(Process):
             description="TE displacement reference at the actuators: z(u), eq. 2"),
         Var("opt.u", shape=(5,), unit="mm", description="virtual shape inputs of the sample"),
         Var("opt.alpha", unit="deg", nonfinite=True, description="commanded angle of attack (NaN in the sweep)"),
-        Var("opt.phase", "str", description="baseline, misalignment, wandering, optimisation or done"),
+        Var("opt.phase", "str", description="baseline, misalignment, wandering, optimisation, zero or done"),
         Var("opt.iteration", "int64", description="samples measured so far"),
         Var("opt.CLt", nonfinite=True, description="target lift coefficient (NaN outside optimisation)"),
         Var("opt.eps", unit="deg", description="turntable misalignment estimate (Algorithm 2)"),
@@ -89,6 +94,8 @@ class Optimiser(Process):
         self.count = 0  # samples measured
         self.sent = 0  # samples given to the trainer
         self.samples: list[dict] = []
+        self.drift = ZeroDrift(3)  # the balance's zero from wind-off zeros (matrix `zero`; none: no correction)
+        self.since_zero = 0 if self.matrix.zero is None else self.matrix.zero.every  # the first is due at once
         self.model: OnboardModel | None = None
         self._model_seq = self._rmse_seq = None
         self._trained_on = -1
@@ -172,6 +179,10 @@ class Optimiser(Process):
     # --- one sample
     def _sample(self, phase: Phase, psi_ref: float, u: np.ndarray, alpha_cmd: float | None,
                 prediction: tuple[float, float] | None = None, search_s: float | None = None) -> bool:
+        if self.matrix.zero is not None and self.since_zero >= self.matrix.zero.every:
+            if not self._zero():
+                return False
+            self.write("opt.phase", phase.kind)
         t_start = time.monotonic()
         u = np.asarray(u, float)
         z_ref = np.clip(u @ self.domain.B, -self.domain.z_max, self.domain.z_max)
@@ -182,12 +193,47 @@ class Optimiser(Process):
                             f"the table at {psi_ref:+.3f} deg and the shape taken")
                 and self.sleep(phase.settle_s)):
             return False
+        m = self._average(phase.average_s)
+        if m is None:
+            return False
+        F_zero = self.drift.offset(m["t"])
+        F, F_se, psi = m["F"] - F_zero, m["F_se"], m["psi"]
+        V, rho = m["V"], m["rho"]
+        alpha, q = psi + self.eps, float(dynamic_pressure(V, rho))
+        CL, CD = (float(c) for c in coefficients(F[0], F[1], alpha, q, self.p["area_m2"]))
+        a, qS = math.radians(alpha), q * self.p["area_m2"]
+        CL_se = math.hypot(math.sin(a) * F_se[0], math.cos(a) * F_se[1]) / qS  # linearised: F -> (L, D)
+        CD_se = math.hypot(math.cos(a) * F_se[0], math.sin(a) * F_se[1]) / qS
+        record = {"i": self.count, "phase": phase.kind,
+                  "phase_index": sum(s["phase"] == phase.kind for s in self.samples), "CLt": phase.CLt,
+                  "psi_ref": float(psi_ref), "alpha_cmd": alpha_cmd, "u_cmd": u.tolist(), "z_ref": z_ref.tolist(),
+                  "psi": psi, "eps": self.eps, "alpha": alpha, "F": F.tolist(), "F_se": F_se.tolist(),
+                  "F_zero": F_zero.tolist(), "t_average": m["t"], "V": V,
+                  "rho": rho, "q": q, "CL": CL, "CD": CD, "CL_se": CL_se, "CD_se": CD_se,
+                  "z_meas": m["z"],
+                  "prediction": list(prediction) if prediction else None,
+                  "model_version": self._model_seq, "search_s": search_s, "t": time.time(),
+                  "duration_s": time.monotonic() - t_start}
+        self.samples.append(record)
+        with open(self.dir / "samples.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        self.count += 1
+        self.since_zero += 1
+        if phase.kind != "baseline":  # the sweep is taught once eps is known (misalignment)
+            self._teach(np.r_[alpha, u], CL, CD)
+        self._progress(phase, record)
+        return True
+
+    def _average(self, seconds: float) -> dict | None:
+        """Average balance.F (with its standard error), vision.z, table.psi and the tunnel's V, rho over
+        `seconds`; t is the window's middle (time.time()). None when stopping."""
         forces, z_sum, n_z, psi_sum, V_sum, rho_sum, n = RunningMean(3), np.zeros(N_ACTUATORS), 0, 0.0, 0.0, 0.0, 0
         self.take("balance.F")  # what came before the window
-        end = time.monotonic() + phase.average_s
+        t0 = time.time()
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
             if not self.sleep(min(0.1, max(0.0, end - time.monotonic()))):
-                return False
+                return None
             block = [s.value for s in self.take("balance.F")]
             if block:
                 forces.add(np.array(block))
@@ -197,30 +243,36 @@ class Optimiser(Process):
             psi_sum, V_sum, rho_sum, n = (psi_sum + self.value("table.psi"), V_sum + self.value("tunnel.V"),
                                           rho_sum + self.value("tunnel.rho"), n + 1)
         if forces.n < 2:
-            raise RuntimeError(f"no balance.F samples in {phase.average_s} s: is the balance running?")
-        F, F_se = forces.mean, forces.stderr
-        psi, V, rho = psi_sum / n, V_sum / n, rho_sum / n
-        alpha, q = psi + self.eps, float(dynamic_pressure(V, rho))
-        CL, CD = (float(c) for c in coefficients(F[0], F[1], alpha, q, self.p["area_m2"]))
-        a, qS = math.radians(alpha), q * self.p["area_m2"]
-        CL_se = math.hypot(math.sin(a) * F_se[0], math.cos(a) * F_se[1]) / qS  # linearised: F -> (L, D)
-        CD_se = math.hypot(math.cos(a) * F_se[0], math.sin(a) * F_se[1]) / qS
-        record = {"i": self.count, "phase": phase.kind,
-                  "phase_index": sum(s["phase"] == phase.kind for s in self.samples), "CLt": phase.CLt,
-                  "psi_ref": float(psi_ref), "alpha_cmd": alpha_cmd, "u_cmd": u.tolist(), "z_ref": z_ref.tolist(),
-                  "psi": psi, "eps": self.eps, "alpha": alpha, "F": F.tolist(), "F_se": F_se.tolist(), "V": V,
-                  "rho": rho, "q": q, "CL": CL, "CD": CD, "CL_se": CL_se, "CD_se": CD_se,
-                  "z_meas": (z_sum / n_z).tolist() if n_z else None,
-                  "prediction": list(prediction) if prediction else None,
-                  "model_version": self._model_seq, "search_s": search_s, "t": time.time(),
-                  "duration_s": time.monotonic() - t_start}
-        self.samples.append(record)
-        with open(self.dir / "samples.jsonl", "a") as f:
+            raise RuntimeError(f"no balance.F samples in {seconds} s: is the balance running?")
+        return {"F": forces.mean, "F_se": forces.stderr, "t": 0.5 * (t0 + time.time()), "psi": psi_sum / n,
+                "V": V_sum / n, "rho": rho_sum / n, "z": (z_sum / n_z).tolist() if n_z else None}
+
+    def _zero(self) -> bool:
+        """A wind-off zero of the balance (matrix `zero`): wind off, average, wind back on at its set point."""
+        zero = self.matrix.zero
+        if not self._until(lambda: self.value("tunnel.V_set") is not None and self.value("tunnel.V") is not None,
+                           "the tunnel (tunnel.V_set and tunnel.V)"):
+            return False
+        V_on = float(self.value("tunnel.V_set"))
+        self.write("opt.phase", "zero")
+        self.bus.end_step()
+        self.request_set("tunnel.V_set", 0.0)
+        if not (self._until(lambda: self.value("tunnel.V") <= V_OFF, f"the wind off (tunnel.V <= {V_OFF} m/s)")
+                and self.sleep(zero.settle_s)):
+            return False
+        m = self._average(zero.average_s)
+        self.request_set("tunnel.V_set", V_on)
+        if m is None or not (self._until(lambda: abs(self.value("tunnel.V") - V_on) <= V_BACK * V_on,
+                                         f"the wind back at {V_on:g} m/s") and self.sleep(zero.settle_s)):
+            return False
+        self.drift.add(m["t"], m["F"])
+        self.since_zero = 0
+        record = {"zero": len(self.drift.t), "t": m["t"], "F": m["F"].tolist(), "F_se": m["F_se"].tolist(),
+                  "V": m["V"], "before_sample": self.count}
+        with open(self.dir / "zeros.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
-        self.count += 1
-        if phase.kind != "baseline":  # the sweep is taught once eps is known (misalignment)
-            self._teach(np.r_[alpha, u], CL, CD)
-        self._progress(phase, record)
+        self.say(f"wind-off zero {len(self.drift.t)}: F = [{', '.join(f'{v:+.3f}' for v in m['F'])}] "
+                 f"± [{', '.join(f'{v:.3f}' for v in m['F_se'])}] (V {m['V']:.2f} m/s)")
         return True
 
     def _table_at(self, psi_ref: float) -> bool:

@@ -1,6 +1,7 @@
 """From balance samples to aerodynamic coefficients, and the jig baseline (paper §III-E, §VI-A).
 
 - `RunningMean`: the running averages F̄x, F̄y (and Mz) of Algorithm 1, with an honest standard error.
+- `ZeroDrift`: the balance's zero over the run, from wind-off zeros (its drift, subtracted before reduction).
 - `coefficients`: Algorithm 1's "transform F̄x, F̄y to CL, CD", the alpha-dependent mapping of §III-E:
   the balance turns with the table, so its frame is rotated back to wind axes by alpha = psi + eps.
 - `JigPolar`, `drag_reduction`: the baseline of §VI-A (the jig polar CD(CL) fitted with a 16th-degree
@@ -105,6 +106,53 @@ class RunningMean:
         rho = np.clip(rho, 0.0, RHO_MAX)  # negative ρ (vibration) is not allowed to shrink the error
         long_run = self.batch_length * ss / (nb - 1) * (1 + rho) / (1 - rho)
         return np.sqrt(long_run / self.n)
+
+
+class ZeroDrift:
+    """The balance's zero (its offsets, which drift) at any time, from wind-off zeros taken during the run.
+
+    Wind off, the aerodynamic forces are nil, so an averaged reading is the zero itself plus the average's
+    scatter. Per channel, `offset(t)` is the least-squares line through the zeros when its slope is
+    significant (|slope| > `t_min` standard errors, which needs 3 zeros or more), else their mean: a
+    slope that the zeros' scatter could have made, extrapolated to the samples after the last zero, would
+    add more error than the drift it corrects.
+    """
+
+    def __init__(self, channels: int = 3, t_min: float = 2.0) -> None:
+        if channels < 1 or not t_min >= 0:
+            raise ValueError(f"channels = {channels} must be >= 1 and t_min = {t_min} >= 0")
+        self.channels, self.t_min = channels, t_min
+        self.t: list[float] = []
+        self.F: list[np.ndarray] = []
+
+    def add(self, t: float, F) -> None:
+        """A wind-off zero: time t (s, any clock the samples share) and the averaged reading (channels,)."""
+        F = np.asarray(F, float).reshape(self.channels)
+        if not (np.isfinite(t) and np.all(np.isfinite(F))):
+            raise ValueError(f"a zero needs a finite time and reading, got t = {t}, F = {F}")
+        self.t.append(float(t))
+        self.F.append(F)
+
+    def rate(self) -> np.ndarray:
+        """(channels,) the drift per second in use: the line's slope where it is significant, else 0."""
+        if len(self.t) < 3:
+            return np.zeros(self.channels)
+        T, F = np.array(self.t), np.array(self.F)
+        dt = T - T.mean()
+        sxx = float(dt @ dt)
+        if sxx == 0:
+            return np.zeros(self.channels)
+        slope = dt @ (F - F.mean(axis=0)) / sxx
+        resid = F - F.mean(axis=0) - np.outer(dt, slope)
+        se = np.sqrt(np.sum(resid**2, axis=0) / (len(T) - 2) / sxx)
+        return np.where(np.abs(slope) > self.t_min * se, slope, 0.0)
+
+    def offset(self, t: float) -> np.ndarray:
+        """(channels,) the zero at time t: zeros before any zero is taken."""
+        if not self.t:
+            return np.zeros(self.channels)
+        T = np.array(self.t)
+        return np.array(self.F).mean(axis=0) + self.rate() * (float(t) - T.mean())
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
-from .reduction import JigPolar, drag_reduction
+from .reduction import JigPolar, ZeroDrift, drag_reduction
 from .search import search
 
 PHASES = ("baseline", "wandering", "optimisation")  # the kinds of phase that measure samples
@@ -127,6 +127,7 @@ POINT_SCHEMA = {"psi": NUM, "alpha": NUM, "CL": NUM, "CD": NUM}
 MISALIGNMENT_SCHEMA = {"eps": NUM, "iterations": INT, "alpha0": NUM, "slope": NUM, "residual": NUM,
                        "alpha0_theory": NUM}
 TRAINING_SCHEMA = {"version": INT, "rmse_train": _vec(2, True), "rmse_val": _vec(2, True)}
+ZERO_SCHEMA = {"t": NUM, "F": _vec(3), "F_se": _vec(3), "before_sample": INT}
 OPTIMUM_SCHEMA = {"CD": NUM, "alpha": NUM, "CD_jig": NUM, "reduction_pct": NUM}  # and u (q numbers)
 BEST_TRUE_SCHEMA = {"CL": NUM, "CD": NUM, "reduction_pct": NUM}
 
@@ -152,6 +153,7 @@ class Run:
     baseline: dict | None
     misalignment: dict | None
     training: list[dict]
+    zeros: list[dict]  # zeros.jsonl: the balance's wind-off zeros
     model: OnboardModel | None
     truth: dict | None
 
@@ -185,7 +187,8 @@ def load_run(run_dir: str | Path) -> Run:
     if misalignment is not None:
         _check(misalignment, MISALIGNMENT_SCHEMA, str(d / "misalignment.json"))
     training = _read_jsonl(d / "training.jsonl", TRAINING_SCHEMA)
-    return Run(d, info, domain, phases, samples, counts, baseline_at, baseline, misalignment, training,
+    zeros = _read_jsonl(d / "zeros.jsonl", ZERO_SCHEMA)
+    return Run(d, info, domain, phases, samples, counts, baseline_at, baseline, misalignment, training, zeros,
                _load_model(d / "model.npz", domain), _load_truth(d / "truth.json", domain))
 
 
@@ -498,6 +501,38 @@ def _fig14(run: Run, best: dict[str, dict], groups: dict[float, list[dict]], tru
     return _save(fig, path)
 
 
+def _zero_summary(zeros: list[dict]) -> dict | None:
+    """The wind-off zeros: how many, their first and last readings and the drift of the line through them."""
+    if not zeros:
+        return None
+    drift = ZeroDrift(3)
+    for z in zeros:
+        drift.add(z["t"], z["F"])
+    return {"count": len(zeros), "F_first": zeros[0]["F"], "F_last": zeros[-1]["F"],
+            "span_s": zeros[-1]["t"] - zeros[0]["t"], "rate_per_s": drift.rate().tolist()}
+
+
+def _fig_zero(zeros: list[dict], samples: list[dict], path: Path) -> str:
+    """The balance's wind-off zeros of Fx and Fy over the run, with the zero each sample had taken off."""
+    t0 = zeros[0]["t"]
+    tz = (np.array([z["t"] for z in zeros]) - t0) / 60
+    F, se = np.array([z["F"] for z in zeros]), np.array([z["F_se"] for z in zeros])
+    used = [s for s in samples if s.get("F_zero") is not None and s.get("t_average") is not None]
+    fig = Figure(figsize=(7.5, 5.5), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    for k, (ax, name) in enumerate(zip(axes, ("Fx", "Fy"), strict=True)):
+        ax.errorbar(tz, F[:, k], yerr=se[:, k], fmt="o", c="tab:blue", label="wind-off zero (± standard error)")
+        if used:
+            ax.plot([(s["t_average"] - t0) / 60 for s in used], [s["F_zero"][k] for s in used], ".", ms=3,
+                    c="tab:orange", label="zero taken off each sample")
+        ax.set(ylabel=f"{name} [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_title("Balance zero over the run (wind-off zeros)")
+    axes[1].set_xlabel("time since the first zero [min]")
+    return _save(fig, path)
+
+
 def _fig16(training: list[dict], path: Path) -> str:
     """Fig. 16: training and validation RMSE of CL and CD over model versions."""
     v = np.array([r["version"] for r in training])
@@ -590,6 +625,7 @@ def write_report(run_dir: str | Path, CLts: Sequence[float] = (0.35, 0.50, 0.65,
             ("fig13_iterations.png", bool(groups), lambda p: _fig13(groups, polar, p)),
             ("fig14_best_shape.png", bool(best), lambda p: _fig14(run, best, groups, truth, p)),
             ("fig16_rmse.png", bool(run.training), lambda p: _fig16(run.training, p)),
+            ("fig_zero_drift.png", bool(run.zeros), lambda p: _fig_zero(run.zeros, run.samples, p)),
             ("fig17_predicted_shapes.png", bool(table3), lambda p: _fig17(table3, run.domain, truth, p))):
         if ready:
             figures.append(draw(d / name))
@@ -598,7 +634,7 @@ def write_report(run_dir: str | Path, CLts: Sequence[float] = (0.35, 0.50, 0.65,
         "id": run.info["id"], "started": run.info["started"], "session": run.info.get("session"),
         "samples": {ph: sum(s["phase"] == ph for s in run.samples) for ph in PHASES},
         "duration_s": max(samples_t) - min(samples_t) if samples_t else None,
-        "eps": eps, "misalignment": run.misalignment,
+        "eps": eps, "misalignment": run.misalignment, "zeros": _zero_summary(run.zeros),
         "polar": None if polar is None else {"degree": polar.degree, "rms": polar.rms, "CL_range": polar.CL_range,
                                              "points": len(run.baseline["points"])},
         "best": best, "table2": table2, "table3": table3, "truth": truth, "figures": figures})
@@ -625,6 +661,16 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
               f"eps = {m['eps']:+.4f}° after {m['iterations']} iterations: zero-lift alpha {m['alpha0']:+.3f}° "
               f"(theory {m['alpha0_theory']:+.3f}°, residual {m['residual']:.1e}°), lift slope "
               f"{m['slope']:.4f} /deg.")
+    z = s["zeros"]
+    if z is not None:
+        rate = ", ".join(f"{1e3 * r:+.3f}" for r in z["rate_per_s"])
+        md += ["", "## Balance zero (wind-off zeros)", "",
+               f"{z['count']} wind-off zeros over {z['span_s'] / 60:.1f} min, first [{', '.join(f'{v:+.3f}' for v in z['F_first'])}], "
+               f"last [{', '.join(f'{v:+.3f}' for v in z['F_last'])}] N (Fx, Fy, Mz); "
+               + f"drift of the line through them [{rate}] mN/s (0 where the zeros' scatter could have made it). "
+               + "Each sample had the zero of its time, from the zeros before it, taken off before its reduction "
+               + "(reduction.ZeroDrift).",
+               "", "![Balance zero over the run](fig_zero_drift.png)"]
     md += ["", "## Baseline and wandering (Fig. 12)", ""]
     pol = s["polar"]
     if pol is None:
