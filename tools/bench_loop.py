@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Algorithm 1 off-line against the plant: how close the online optimisation gets, setting by setting.
 
-    python tools/bench_loop.py [--json] [--seeds 1 2 3] [--wandering 150] [--iterations 15] [--noise-cd 0.0012]
+    python tools/bench_loop.py [--json] [--seeds 1 2 3] [--wandering 150] [--iterations 15] [--average-s 8]
 
 No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical` preset, V 15 m/s, rho
-1.225) plus Gaussian scatter of the balance average (default sigma_CL 0.006, sigma_CD 0.0012: an 8 s
-average, processes/balance/noise.py) stands for the measurement. Per seed: a jig sweep of --jig points
+1.225) plus Gaussian scatter of the balance average stands for the measurement: by default the scatter
+of an --average-s average of the rig's balance (processes/balance/noise.py: sigma_CL 0.006, sigma_CD
+0.0012 at 8 s, the full protocol's; 0.004 and 0.0008 at the paper's 40 s), or --noise-cl/--noise-cd. Per seed: a jig sweep of --jig points
 over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
 does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
 --paper-model: the networks alone); then --iterations optimisation samples at --clt, each the search's optimum on
@@ -33,8 +34,11 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from processes.balance import PROCESS as Balance  # noqa: E402
+from processes.balance.noise import average_std  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
 from processes.optimiser.offline import PAPER_MODEL, Trainer, physical_predict  # noqa: E402
+from processes.optimiser.reduction import AREA_M2  # noqa: E402
 from processes.optimiser.report import best_index  # noqa: E402
 from processes.optimiser.search import search  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
@@ -66,6 +70,14 @@ class Rig:
     def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         y = self.truth(x)
         return None if y is None else (y + self.rng.normal(0.0, self.noise), y)
+
+
+def average_scatter(T: float) -> tuple[float, float]:
+    """(sigma_CD, sigma_CL) of a T-second average of the rig's default balance at V, RHO: the std of the Fx
+    and Fy means over q∞S (at the optimum's few degrees of alpha the balance axes are nearly the wind's)."""
+    Fx, Fy, _ = Balance.channels(Balance.params)
+    qS = 0.5 * RHO * V**2 * AREA_M2
+    return average_std(Fx, T) / qS, average_std(Fy, T) / qS
 
 
 def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
@@ -114,11 +126,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wandering", type=int, default=150)
     ap.add_argument("--iterations", type=int, default=15)
     ap.add_argument("--clt", type=float, default=0.65)
-    ap.add_argument("--noise-cl", type=float, default=0.006)
-    ap.add_argument("--noise-cd", type=float, default=0.0012)
+    ap.add_argument("--average-s", type=float, default=8.0,
+                    help="the balance average whose scatter the samples get (the rig's default balance noise)")
+    ap.add_argument("--noise-cl", type=float, help="sigma_CL instead of --average-s's")
+    ap.add_argument("--noise-cd", type=float, help="sigma_CD instead of --average-s's")
     ap.add_argument("--paper-model", action="store_true",
                     help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
     a = ap.parse_args(argv)
+    if not a.average_s > 0:
+        ap.error("--average-s must be > 0")
+    sigma_cd, sigma_cl = average_scatter(a.average_s)
+    a.noise_cl = sigma_cl if a.noise_cl is None else a.noise_cl
+    a.noise_cd = sigma_cd if a.noise_cd is None else a.noise_cd
     if a.iterations < 1 or a.wandering < 1 or a.jig < 2 or min(a.noise_cl, a.noise_cd) < 0:
         ap.error("need iterations >= 1, wandering >= 1, jig >= 2 and noise >= 0")
     t0, plant, domain = time.monotonic(), Plant(preset="physical"), Domain()
