@@ -1,7 +1,10 @@
 """The servos process (DESIGN §3): `control.theta_cmd` [12] deg in, `servos.theta` [12] deg out.
 
 The device is picked by `driver` (a module of this package with a `Device(params, write)` class:
-`command(theta_cmd)`, `step(dt) -> theta`); only the sim driver knows the ground truth `truth.z`.
+`command(theta_cmd)`, `step(dt) -> theta`): `sim`, the actuator twin (the only one that knows the
+ground truth `truth.z`), or `dynamixel`, the real servos on an RS-485 bus. A device error (a servo that
+does not answer, garbage, an error status) puts the process in the `fault` state with the message in
+its health, `servos.theta` is not written while it lasts, and every tick tries again.
 """
 
 from __future__ import annotations
@@ -11,10 +14,14 @@ import math
 from dsim import Process, Var
 from processes.wing.geometry import N_ACTUATORS
 
+from .dynamixel import PARAMS as DYNAMIXEL_PARAMS
+from .dynamixel import ServoError
+from .dynamixel import check_params as check_dynamixel
+
 
 class Servos(Process):
     rate = 200.0  # resolves the 15 ms command delay in 5 ms ticks; the controller runs at 60 Hz
-    drivers = ("sim",)
+    drivers = ("sim", "dynamixel")
     inputs = ("control.theta_cmd",)
     params = {
         "delay_s": 0.015,  # paper §V-A: fixed 15 ms USB delay (an FTDI latency timer, DESIGN §5)
@@ -29,6 +36,7 @@ class Servos(Process):
         "kappa": 0.15,  # skin coupling of the two stations of a module: in opposition ±25° they reach ±7 mm
         "kappa_skin": 0.05,  # weaker coupling to the next module through the elastomer segment
         "theta0_deg": [0.0] * N_ACTUATORS,  # servo angles at power-up
+        **DYNAMIXEL_PARAMS,  # the dynamixel driver's: port, ids, offsets, register map (dynamixel.py)
     }
     outputs = (
         Var("servos.theta", shape=(N_ACTUATORS,), unit="deg", description="servo output angles as reported"),
@@ -40,6 +48,7 @@ class Servos(Process):
 
     @classmethod
     def check_params(cls, p):
+        check_dynamixel(p, N_ACTUATORS)
         for key in ("delay_s", "tau_s", "backlash_deg", "kappa", "kappa_skin"):
             if not p[key] >= 0:
                 raise ValueError(f"{key} = {p[key]} must be >= 0")
@@ -70,4 +79,11 @@ class Servos(Process):
                 self.dev.command(cmd)
             except ValueError as exc:  # a malformed command from upstream: keep the last one, say why
                 self.last_error = str(exc)
-        self.write("servos.theta", self.dev.step(1.0 / self.rate_hz))
+        try:
+            theta = self.dev.step(1.0 / self.rate_hz)
+        except ServoError as exc:
+            self.state, self.last_error = "fault", str(exc)
+            return
+        if self.state == "fault":
+            self.state, self.last_error = "running", ""
+        self.write("servos.theta", theta)

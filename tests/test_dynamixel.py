@@ -1,0 +1,175 @@
+"""Dynamixel protocol 2.0: the codec (against the e-Manual's examples and the official dynamixel-sdk), and the
+servos' driver against an emulated bus on a pseudo-terminal, failures included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from processes.servos import PROCESS as Servos
+from processes.servos import protocol2 as p2
+from processes.servos.dynamixel import Angles, Device, ServoError
+from tests.emulators.dynamixel import GOAL, PRESENT, TORQUE_ENABLE, DynamixelBus
+
+IDS = list(range(1, 13))
+
+
+# ------------------------------------------------------------------------------------------------ the codec
+def test_packets_match_the_e_manual_examples():
+    assert p2.ping(1).hex(" ") == "ff ff fd 00 01 03 00 01 19 4e"
+    assert p2.status(1, 0, bytes([0x06, 0x04, 0x26])).hex(" ") == "ff ff fd 00 01 07 00 55 00 06 04 26 65 5d"
+
+
+def test_stuffing_hides_a_header_in_the_data_and_the_length_counts_it():
+    pkt = p2.write(1, 116, b"\xff\xff\xfd\x00")
+    assert pkt[7:].startswith(b"\x03\x74\x00\xff\xff\xfd\xfd\x00")  # one FD added after FF FF FD
+    assert int.from_bytes(pkt[5:7], "little") == len(pkt) - 7
+    (got,) = p2.Parser().feed(pkt)
+    assert got == p2.Packet(1, p2.Inst.WRITE, b"\x74\x00\xff\xff\xfd\x00")
+
+
+@given(st.integers(0, p2.MAX_ID), st.sampled_from(list(p2.Inst)), st.binary(max_size=80),
+       st.binary(max_size=20).map(lambda b: b.replace(b"\xff", b"")), st.lists(st.integers(1, 40), max_size=6))
+def test_any_packet_survives_garbage_and_any_split(dxl_id, inst, params, garbage, cuts):
+    if inst == p2.Inst.STATUS and not params:
+        params = b"\x00"
+    wire = garbage + p2.packet(dxl_id, inst, params) + p2.ping(7)
+    parser, out, k = p2.Parser(), [], 0
+    for c in cuts:
+        out += parser.feed(wire[k:k + c])
+        k += c
+    out += parser.feed(wire[k:])
+    first = (p2.Packet(dxl_id, inst, params[1:], params[0]) if inst == p2.Inst.STATUS
+             else p2.Packet(dxl_id, inst, params))
+    assert out == [first, p2.Packet(7, p2.Inst.PING, b"")]
+    assert parser.garbage == len(garbage) and parser.crc_errors == 0
+
+
+def test_a_bad_crc_is_dropped_and_counted_and_the_next_packet_found():
+    bad = bytearray(p2.status(3, 0, b"\x01\x02"))
+    bad[-1] ^= 0x55
+    parser = p2.Parser()
+    assert parser.feed(bytes(bad) + p2.status(4, 0, b"\x05")) == [p2.Packet(4, p2.Inst.STATUS, b"\x05", 0)]
+    assert parser.crc_errors == 1
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda: p2.read(0xFE, 0, 4), "servo id 254 must be 0..252"),
+    (lambda: p2.sync_write(116, 4, {1: b"\x00\x00"}), "2 bytes, expected 4"),
+    (lambda: p2.read(1, 70000, 1), "70000 does not fit"),
+])
+def test_impossible_packets_are_refused_by_name(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+def test_error_bytes_in_words():
+    assert p2.error_text(0) == "no error"
+    assert p2.error_text(6) == "data limit error"
+    assert p2.error_text(0x80) == "hardware error alert"
+
+
+# ----------------------------------------------------------------------------- against the official SDK
+def test_the_official_sdk_sends_what_the_codec_builds_and_reads_what_the_emulator_answers():
+    sdk = pytest.importorskip("dynamixel_sdk")
+    with DynamixelBus(IDS) as bus:
+        port = sdk.PortHandler(bus.port)
+        assert port.openPort()
+        try:
+            ph = sdk.PacketHandler(2.0)
+            model, result, error = ph.ping(port, 3)
+            assert (model, result, error) == (1020, sdk.COMM_SUCCESS, 0)
+            assert ph.write1ByteTxRx(port, 5, TORQUE_ENABLE, 1)[0] == sdk.COMM_SUCCESS
+            sw = sdk.GroupSyncWrite(port, ph, GOAL, 4)
+            for i in IDS:
+                sw.addParam(i, list((2048 + 10 * i).to_bytes(4, "little")))
+            assert sw.txPacket() == sdk.COMM_SUCCESS
+            sr = sdk.GroupSyncRead(port, ph, PRESENT, 4)
+            for i in IDS:
+                sr.addParam(i)
+            assert sr.txRxPacket() == sdk.COMM_SUCCESS
+            assert sr.getData(5, PRESENT, 4) == 2098 and sr.getData(6, PRESENT, 4) == 2048  # torque on at 5 only
+            value, result, _ = ph.read4ByteTxRx(port, 12, GOAL)
+            assert (value, result) == (2168, sdk.COMM_SUCCESS)
+        finally:
+            port.closePort()
+        ours = (p2.ping(3) + p2.write(5, TORQUE_ENABLE, b"\x01")
+                + p2.sync_write(GOAL, 4, {i: (2048 + 10 * i).to_bytes(4, "little") for i in IDS})
+                + p2.sync_read(PRESENT, 4, IDS) + p2.read(12, GOAL, 4))
+        assert bytes(bus.raw) == ours  # byte for byte
+
+
+# --------------------------------------------------------------------------------------------- the driver
+def params(**change):
+    return {**Servos.params, "dynamixel_timeout_s": 0.05, **change}
+
+
+def test_angles_round_trip_and_hold_the_limit_whatever_is_asked():
+    a = Angles([1.0] * 12, [1, -1] * 6, 25.0)
+    theta = np.linspace(-20, 20, 12)
+    assert a.degrees(a.ticks(theta)) == pytest.approx(theta, abs=360 / 4096)
+    far = a.ticks([90.0, -1e9] + [0.0] * 10)
+    assert a.degrees(far)[:2] == pytest.approx([25.0, -25.0], abs=360 / 4096)
+    with pytest.raises(ValueError, match="must be 12 finite angles"):
+        a.ticks([np.nan] * 12)
+
+
+def test_the_driver_pings_enables_torque_commands_and_reads_back():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port, dynamixel_offset_deg=[2.0] * 12), lambda *a: 0)
+        assert all(bus.tables[i][TORQUE_ENABLE] == 1 for i in IDS)
+        cmd = np.r_[np.linspace(-24, 24, 11), 40.0]  # the last beyond the ±25° limit
+        dev.command(cmd)
+        theta = dev.step(0.005)
+        assert theta == pytest.approx(np.r_[cmd[:11], 25.0], abs=360 / 4096)
+        assert max(abs(bus.position(i) - 2048) for i in IDS) <= round(27 * 4096 / 360)  # 25° + offset, never 40°
+        n = len(bus.received)
+        dev.step(0.005)  # the same command is not sent again: only the SYNC_READ
+        assert [p.inst for p in bus.received[n:]] == [p2.Inst.SYNC_READ]
+
+
+def test_a_silent_servo_is_named_and_the_next_tick_recovers():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
+        bus.silent = {7}
+        with pytest.raises(ServoError, match=r"servo 7 did not answer SYNC_READ of 4 bytes at 132 within 50 ms \(3 tries"):
+            dev.step(0.005)
+        bus.silent = set()
+        assert dev.step(0.005) == pytest.approx(np.zeros(12))
+
+
+def test_a_missing_servo_stops_the_setup_by_name():
+    with DynamixelBus(IDS[:11]) as bus, pytest.raises(ServoError, match="servo 12 did not answer PING"):
+        Device(params(dynamixel_port=bus.port), lambda *a: 0)
+
+
+def test_garbage_split_answers_and_a_broken_crc_are_survived():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port, dynamixel_timeout_s=0.3), lambda *a: 0)
+        bus.garbage, bus.chunk = b"\x00\x13\x37", 7  # every answer after junk, in pieces 0.5 ms apart
+        dev.command(np.full(12, 10.0))
+        assert dev.step(0.005) == pytest.approx(np.full(12, 10.0), abs=0.1)
+        bus.corrupt = 1  # one answer of the next SYNC_READ is garbled: the read is retried
+        assert dev.step(0.005) == pytest.approx(np.full(12, 10.0), abs=0.1)
+        assert dev.bus.parser.crc_errors == 0 and dev.bus.parser.garbage > 0  # the retry parsed cleanly
+
+
+def test_a_hardware_error_is_reported_with_its_bits():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
+        bus.hardware_error(4, 0b100100)
+        with pytest.raises(ServoError, match=r"servo 4 status 0x24 \(overheating, overload\)"):
+            dev.step(0.005)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"dynamixel_ids": [1] * 12}, "12 different ids"),
+    ({"dynamixel_direction": [1] * 11 + [0]}, "must be 1 or -1"),
+    ({"dynamixel_registers": {"goal_position": [116, 3]}}, "dynamixel_registers"),
+    ({"dynamixel_timeout_s": 0}, "dynamixel_timeout_s must be > 0"),
+])
+def test_bad_driver_parameters_are_named(change, message):
+    with pytest.raises(ValueError, match=message):
+        Servos.check_params({**Servos.params, **change})
