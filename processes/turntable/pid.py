@@ -12,25 +12,44 @@ u = kp·(beta·ref - meas) + ki·∫(ref - meas)dt - kd·d(meas)/dt, clamped to 
 from __future__ import annotations
 
 
+class Derivative:
+    """The rate of a sampled measurement: its difference quotient low-passed with time constant tf."""
+
+    def __init__(self, tf: float = 0.0) -> None:
+        self.tf = tf
+        self.rate = 0.0
+        self._last: float | None = None
+
+    def start(self, meas: float) -> None:
+        self._last, self.rate = meas, 0.0
+
+    def update(self, meas: float, dt: float) -> float:
+        if self._last is not None and dt > 0:
+            self.rate += dt / (self.tf + dt) * ((meas - self._last) / dt - self.rate)
+        self._last = meas
+        return self.rate
+
+
 class PID:
     def __init__(self, kp: float, ki: float, kd: float, *, beta: float = 1.0, tf: float = 0.0,
                  u_min: float = -1.0, u_max: float = 1.0) -> None:
-        self.kp, self.ki, self.kd, self.beta, self.tf = kp, ki, kd, beta, tf
+        self.kp, self.ki, self.kd, self.beta = kp, ki, kd, beta
         self.u_min, self.u_max = u_min, u_max
         self.integral = 0.0
-        self.rate = 0.0  # filtered derivative of the measurement
-        self._last: float | None = None
+        self.d = Derivative(tf)  # of the measurement
+
+    @property
+    def rate(self) -> float:
+        return self.d.rate
 
     def start(self, ref: float, meas: float, u: float = 0.0) -> None:
         """Bumpless start (or transfer): the next update outputs u if ref and meas are unchanged."""
-        self._last, self.rate = meas, 0.0
+        self.d.start(meas)
         self.integral = u - self.kp * (self.beta * ref - meas)
 
     def update(self, ref: float, meas: float, dt: float) -> float:
         """The output for this sample; dt (s) since the last one."""
-        if self._last is not None and dt > 0:
-            self.rate += dt / (self.tf + dt) * ((meas - self._last) / dt - self.rate)
-        self._last = meas
+        self.d.update(meas, dt)
         e = ref - meas
         free = self.kp * (self.beta * ref - meas) - self.kd * self.rate
         integral = self.integral + self.ki * e * dt

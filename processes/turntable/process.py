@@ -2,7 +2,11 @@
 
 psi_ref is clamped to the table's range and rate limited before the PID; the device is picked by
 `driver` (a module of this package with a `Device(params, write)` class: `command(u)`, `step(dt) -> psi`).
-The table angle psi is all the rig knows: the misalignment eps (alpha = psi + eps) lives in the sim driver.
+A device with `positioning = True` closes its own loop (rs232: a positioning drive): it is sent the
+slewed reference itself, the PID does not run and table.cmd is not written. A device error puts the
+process in its `fault` state (message in its health), the drive is told to stop, and the next tick
+tries again. The table angle psi is all the rig knows: the misalignment eps (alpha = psi + eps) lives
+in the sim driver.
 """
 
 from __future__ import annotations
@@ -11,13 +15,15 @@ import math
 
 from dsim import Process, Var
 
-from .pid import PID
+from .pid import PID, Derivative
+from .rs232 import PARAMS as RS232_PARAMS
+from .rs232 import TableError
 from .table import Reference, Settled
 
 
 class Turntable(Process):
     rate = 200.0  # paper §V-A: the turntable interface runs at 200 Hz
-    drivers = ("sim",)
+    drivers = ("sim", "rs232")
     inputs = ("opt.psi_ref",)
     params = {
         "psi_min_deg": -20.0, "psi_max_deg": 20.0,  # covers the baseline sweep -18..10° (paper Table I)
@@ -33,6 +39,7 @@ class Turntable(Process):
         "psi0_deg": 0.0,  # table angle at power-up
         # table.settled: within settle_tol_deg of the target, slower than settle_rate_dps, for settle_hold_s
         "settle_tol_deg": 0.05, "settle_rate_dps": 0.1, "settle_hold_s": 0.25,
+        **RS232_PARAMS,  # the rs232 driver's: port, baud, reply timeout (rs232.py, ascii_protocol.py)
     }
     outputs = (
         Var("table.psi", unit="deg", description="table angle, encoder reading"),
@@ -57,6 +64,10 @@ class Turntable(Process):
             raise ValueError(f"beta = {p['beta']} must be in [0, 1]")
         if not p["psi_min_deg"] < p["psi_max_deg"]:
             raise ValueError(f"psi_min_deg = {p['psi_min_deg']} must be < psi_max_deg = {p['psi_max_deg']}")
+        if not (p["table_timeout_s"] > 0 and isinstance(p["table_status_every"], int) and p["table_status_every"] >= 1
+                and isinstance(p["table_baud"], int) and p["table_baud"] > 0 and isinstance(p["table_port"], str)):
+            raise ValueError("table_timeout_s must be > 0, table_status_every an integer >= 1, table_baud an "
+                             "integer > 0 and table_port a path")
         for key in ("eps_true_deg", "psi0_deg"):
             if not math.isfinite(p[key]):
                 raise ValueError(f"{key} = {p[key]} must be finite")
@@ -68,16 +79,33 @@ class Turntable(Process):
         self.ref = Reference(psi, psi_min=p["psi_min_deg"], psi_max=p["psi_max_deg"], rate_max=p["psi_rate_max_dps"])
         self.pid = PID(p["kp"], p["ki"], p["kd"], beta=p["beta"], tf=p["tf_s"])
         self.pid.start(self.ref.value, psi)
+        self.positioning = bool(getattr(self.dev, "positioning", False))
+        self.d = Derivative(p["tf_s"])  # the rate of a positioning drive (the PID has its own)
+        self.d.start(psi)
         self.settled = Settled(p["settle_tol_deg"], p["settle_rate_dps"], p["settle_hold_s"])
 
     def step(self):
         dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
-        psi = self.dev.step(dt)  # the table ran a period under the last command
-        u = self.pid.update(self.ref.step(self._psi_ref(), dt), psi, dt)
-        self.dev.command(u)
-        settled = self.settled.update(self.ref, psi, self.pid.rate, dt)
-        self.bus.write_many({"table.psi": psi, "table.rate": self.pid.rate, "table.cmd": u,
-                             "table.target": self.ref.target, "table.settled": settled})
+        try:
+            psi = self.dev.step(dt)  # the table ran a period under the last command
+        except TableError as exc:
+            self.state, self.last_error = "fault", str(exc)
+            self.dev.stop()
+            return
+        if self.state == "fault":
+            self.state, self.last_error = "running", ""
+        ref = self.ref.step(self._psi_ref(), dt)
+        out = {}
+        if self.positioning:
+            self.dev.command(ref)
+            rate = self.d.update(psi, dt)
+        else:
+            out["table.cmd"] = u = self.pid.update(ref, psi, dt)
+            self.dev.command(u)
+            rate = self.pid.rate
+        settled = self.settled.update(self.ref, psi, rate, dt)
+        self.bus.write_many({"table.psi": psi, "table.rate": rate, **out, "table.target": self.ref.target,
+                             "table.settled": settled})
 
     def _psi_ref(self) -> float | None:
         """opt.psi_ref as a number; anything else is reported and the last reference kept."""
