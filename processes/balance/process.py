@@ -4,6 +4,10 @@ Like a DAQ read in buffers, each tick delivers the block of samples taken since 
 stamped with its own sample time: at the default 200 Hz ticks, 5 samples a tick. One sample a tick
 (`rate: 1000` in hosts.yaml) works too, but a 1 kHz wake-up costs ~20% of a core on a small VM, and
 the averages the optimiser takes (seconds) gain nothing from 5 ms less delivery delay.
+
+The device: `sim` (the twin, sim.py) or `stream`, a streaming balance over UDP or a serial line
+(stream.py, its frames wire.py), which delivers each tick what has arrived. A stream that stops puts
+the process in its `fault` state until frames come again; lost and bad frames are said in its health.
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ import time
 from dsim import Process, Var
 
 from .noise import ChannelNoise
+from .stream import PARAMS as STREAM_PARAMS
+from .stream import BalanceError, frame_format
 
 CHANNELS = ("Fx", "Fy", "Mz")
 
 
 class Balance(Process):
     rate = 200.0  # ticks (deliveries) per second; the sampling rate is fs_hz
-    drivers = ("sim",)
+    drivers = ("sim", "stream")
     params = {
         "fs_hz": 1000.0,  # sampling rate (paper §V-A: 1000 Hz)
         # per channel [Fx N, Fy N, Mz N m]; see noise.py for what each part is and why these values
@@ -32,6 +38,7 @@ class Balance(Process):
         "mode_zeta": 0.04,
         "q_ref_pa": 137.8,  # the dynamic pressure at which vibration and slow are given (15 m/s, 1.225 kg/m³)
         "seed": 3,
+        **STREAM_PARAMS,  # the stream driver's: source (UDP or serial), frame format, calibration (stream.py)
     }
     outputs = (
         Var("balance.F", shape=(3,), unit="N, N, N m", kind="stream",
@@ -58,6 +65,7 @@ class Balance(Process):
             raise ValueError(f"fs_hz = {p['fs_hz']} must be > 0")
         if not p["q_ref_pa"] > 0:
             raise ValueError(f"q_ref_pa = {p['q_ref_pa']} must be > 0")
+        frame_format(p)
 
     def setup(self):
         from .sim import SimBalance
@@ -67,9 +75,35 @@ class Balance(Process):
         if self.block < 1 or abs(self.block * self.rate_hz - fs) > 1e-6 * fs:
             raise ValueError(f"fs_hz = {fs:g} is not a whole number of samples per tick at {self.rate_hz:g} Hz")
         self.dt_ns = round(1e9 / fs)
-        self.dev = SimBalance(self, self.channels(self.p), fs, self.p["seed"], self.p["q_ref_pa"])
+        self._last_t = 0  # the time given to the last sample written
+        if self.driver == "sim":
+            self.dev = SimBalance(self, self.channels(self.p), fs, self.p["seed"], self.p["q_ref_pa"])
+        else:
+            self.dev = self.driver_module(self.driver).Device(self.p)
 
     def step(self):
         now = time.time_ns()
-        for k, F in enumerate(self.dev.samples(self.block)):
-            self.write("balance.F", F, now - (self.block - 1 - k) * self.dt_ns)
+        try:
+            block = self.dev.samples(self.block)  # a real stream delivers what arrived: more or fewer
+        except BalanceError as exc:
+            self.state, self.last_error = "fault", str(exc)
+            return
+        if self.state == "fault":
+            self.state, self.last_error = "running", ""
+        problems = getattr(self.dev, "problems", None)
+        if problems is not None and (said := problems()):
+            self.last_error = said
+        # each sample its own time, one period apart with the last now; when more came than fit since the
+        # previous tick's last (a late tick, a stream that delivers in bursts or runs fast), spread evenly
+        # over that gap instead: in order, and never in the future
+        n = len(block)
+        step = self.dt_ns if now - self._last_t >= n * self.dt_ns else max(1, (now - self._last_t) // max(n, 1))
+        for k, F in enumerate(block):
+            self.write("balance.F", F, now - (n - 1 - k) * step)
+        if n:
+            self._last_t = now
+
+    def teardown(self):
+        close = getattr(getattr(self, "dev", None), "close", None)
+        if close is not None:
+            close()
