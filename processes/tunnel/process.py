@@ -1,17 +1,22 @@
-"""The tunnel process: the sim driver is the free-stream twin (real pitot drivers: issue 7)."""
+"""The tunnel process: tunnel.V and tunnel.rho at 10 Hz from its driver (`Device(params)` with
+`step(dt, V_set) -> (V, rho)`): `sim`, the free-stream twin; `manual`, V and rho as an operator enters
+them; `pitot`, a pitot-static transducer and thermometer on a serial line. A driver error puts the
+process in its `fault` state (message in its health) until the next good reading.
+"""
 
 from __future__ import annotations
 
 from dsim import Process, Var
 
-from .freestream import FreeStream, density
+from .pitot import PARAMS as PITOT_PARAMS
+from .pitot import TunnelError
 
 
 class Tunnel(Process):
     rate = 10.0
-    drivers = ("sim",)
+    drivers = ("sim", "manual", "pitot")
     params = {"V": 15.0, "tau_s": 2.0, "turbulence": 0.005, "p_pa": 101325.0, "T_k": 288.15,
-              "T_std_k": 0.2, "seed": 1}
+              "T_std_k": 0.2, "seed": 1, **PITOT_PARAMS}
     outputs = (
         Var("tunnel.V", unit="m/s", limits=(0.0, 60.0), description="free-stream airspeed"),
         Var("tunnel.rho", unit="kg/m^3", limits=(0.5, 1.5), description="air density"),
@@ -27,14 +32,20 @@ class Tunnel(Process):
                 raise ValueError(f"{key} = {p[key]} must be >= 0")
         if not (p["p_pa"] > 0 and p["T_k"] > 0):
             raise ValueError(f"p_pa = {p['p_pa']} and T_k = {p['T_k']} must be > 0")
+        if not (p["pitot_timeout_s"] > 0 and isinstance(p["pitot_baud"], int) and p["pitot_baud"] > 0):
+            raise ValueError(f"pitot_timeout_s = {p['pitot_timeout_s']} must be > 0 and pitot_baud a positive integer")
 
     def setup(self):
-        self.stream = FreeStream(self.p["V"], self.p["tau_s"], self.p["turbulence"], self.p["seed"],
-                                 self.p["T_std_k"])
+        self.dev = self.driver_module(self.driver).Device(self.p)
         self.write("tunnel.V_set", self.p["V"])
 
     def step(self):
-        dt = 1.0 / self.rate_hz
-        v = self.stream.step(self.value("tunnel.V_set"), dt)
-        self.write("tunnel.V", max(0.0, v))
-        self.write("tunnel.rho", density(self.p["p_pa"], self.p["T_k"] + self.stream.temperature_offset(dt)))
+        try:
+            V, rho = self.dev.step(1.0 / self.rate_hz, self.value("tunnel.V_set"))
+        except TunnelError as exc:
+            self.state, self.last_error = "fault", str(exc)
+            return
+        if self.state == "fault":
+            self.state, self.last_error = "running", ""
+        self.write("tunnel.V", V)
+        self.write("tunnel.rho", rho)
