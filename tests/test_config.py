@@ -39,7 +39,7 @@ hosts:
 @pytest.mark.parametrize("body, words", [
     ("t: {module: processes.nope}", "processes.t.module: cannot import 'processes.nope'"),
     ("t: {module: dsim.spec}", "dsim.spec has no PROCESS"),
-    ("t: {module: processes.tunnel, driver: pitot}", "unknown driver 'pitot' for processes.tunnel (known: sim)"),
+    ("t: {module: processes.tunnel, driver: modbus}", "unknown driver 'modbus' for processes.tunnel (known: sim, manual, pitot)"),
     ("t: {module: processes.tunnel, rate: fast}", "processes.t.rate: expected a number > 0"),
     ("t: {module: processes.tunnel, rate: -1}", "processes.t.rate: expected a number > 0"),
     ("t: {module: processes.tunnel, restart: {max: -1}}", "restart.max: expected an integer >= 0"),
