@@ -150,3 +150,16 @@ def test_the_balance_process_on_the_stream_driver_in_a_launched_host(up):
 
 def test_struct_sizes():
     assert FMT.size == 2 + struct.calcsize("<I6f") + 1
+
+
+def test_the_daqmx_driver_says_what_it_needs_when_ni_daqmx_is_missing():
+    try:
+        import nidaqmx  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("nidaqmx is installed here: the refusal is for machines without it")
+    from processes.balance.daqmx import Device as DaqmxDevice
+
+    with pytest.raises(BalanceError, match=r"needs NI's nidaqmx package .*pip install -e \".\[daqmx\]\""):
+        DaqmxDevice(Balance.params)

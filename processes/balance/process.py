@@ -5,8 +5,9 @@ stamped with its own sample time: at the default 200 Hz ticks, 5 samples a tick.
 (`rate: 1000` in hosts.yaml) works too, but a 1 kHz wake-up costs ~20% of a core on a small VM, and
 the averages the optimiser takes (seconds) gain nothing from 5 ms less delivery delay.
 
-The device: `sim` (the twin, sim.py) or `stream`, a streaming balance over UDP or a serial line
-(stream.py, its frames wire.py), which delivers each tick what has arrived. A stream that stops puts
+The device: `sim` (the twin, sim.py); `stream`, a streaming balance over UDP or a serial line
+(stream.py, its frames wire.py); or `daqmx`, the bridges on an NI DAQ (daqmx.py, optional: NI-DAQmx).
+A real one delivers each tick what has arrived. A stream that stops puts
 the process in its `fault` state until frames come again; lost and bad frames are said in its health.
 """
 
@@ -17,6 +18,7 @@ import time
 from dsim import Process, Var
 
 from .noise import ChannelNoise
+from .daqmx import PARAMS as DAQMX_PARAMS
 from .stream import PARAMS as STREAM_PARAMS
 from .stream import BalanceError, frame_format
 
@@ -25,7 +27,7 @@ CHANNELS = ("Fx", "Fy", "Mz")
 
 class Balance(Process):
     rate = 200.0  # ticks (deliveries) per second; the sampling rate is fs_hz
-    drivers = ("sim", "stream")
+    drivers = ("sim", "stream", "daqmx")
     params = {
         "fs_hz": 1000.0,  # sampling rate (paper §V-A: 1000 Hz)
         # per channel [Fx N, Fy N, Mz N m]; see noise.py for what each part is and why these values
@@ -39,6 +41,7 @@ class Balance(Process):
         "q_ref_pa": 137.8,  # the dynamic pressure at which vibration and slow are given (15 m/s, 1.225 kg/m³)
         "seed": 3,
         **STREAM_PARAMS,  # the stream driver's: source (UDP or serial), frame format, calibration (stream.py)
+        **DAQMX_PARAMS,  # the daqmx driver's (an NI DAQ; the calibration is stream_calibration): daqmx.py
     }
     outputs = (
         Var("balance.F", shape=(3,), unit="N, N, N m", kind="stream",
