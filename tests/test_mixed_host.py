@@ -62,3 +62,45 @@ def test_a_launched_real_driver_without_its_bus_fails_by_name(up):
     assert u.proc.wait(timeout=30) != 0
     out = u.output()
     assert "/dev/nonexistent-rs485" in out and "gave up after 0 restarts" in out
+
+
+def test_a_mixed_host_of_real_drivers_on_emulators_and_simulated_rest_runs(up):
+    from tests.emulators.balance import StreamingBalance
+    from tests.emulators.turntable import TableDrive
+    from tests.test_balance_stream import udp_port
+
+    port = udp_port()
+    with DynamixelBus(IDS) as servos, TableDrive(psi0=1.0) as table, StreamingBalance(("127.0.0.1", port)) as bal:
+        bal.raw = [0.05, 0.4, 0.0, 0, 0, 0]
+        u = up(f"""\
+        tunnel: {{module: processes.tunnel}}
+        balance:
+          module: processes.balance
+          driver: stream
+          params: {{stream_source: "udp://127.0.0.1:{port}"}}
+        turntable:
+          module: processes.turntable
+          driver: rs232
+          params: {{table_port: {table.port}, table_timeout_s: 0.05}}
+        servos:
+          module: processes.servos
+          driver: dynamixel
+          rate: 100
+          params: {{dynamixel_port: {servos.port}, dynamixel_ids: {IDS}, dynamixel_timeout_s: 0.05}}
+        control: {{module: processes.control}}
+        """, session="mixedrig")
+        router = load(u.hosts).hosts["localhost"].router
+        names = ["tunnel", "balance", "turntable", "servos", "control"]
+        bus = Bus("mixedrig", "tester", zenoh_settings=peer(router), inputs=["*"]).open()
+        try:
+            def healthy() -> bool:
+                hs = [json.loads(bus.value(f"{n}.health", "{}")) for n in names]
+                return all(h.get("state") == "running" and h.get("steps", 0) > 20 for h in hs)
+
+            wait_for(healthy, 30, interval=0.1, what="every process running and stepping\n" + u.output())
+            assert bus.value("table.psi") == 1.0 and bus.value("tunnel.V") > 10  # the drive's encoder, the twin
+            assert np.allclose(bus.value("balance.F"), [5.0, 40.0, 0.0], atol=1e-4)  # the calibration of the stream
+            assert np.allclose(bus.value("servos.theta"), 0.0, atol=0.1)
+            assert "truth.z" not in bus.names() and "truth.alpha" not in bus.names()
+        finally:
+            bus.close()
