@@ -11,7 +11,7 @@ import sys
 import threading
 import time
 import traceback
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -146,6 +146,18 @@ class Process:
         if owner is None:
             raise VarError(f"cannot set {name}: its owner is not known to {self.name} (no frame of it seen yet)")
         return self.bus.request_set(owner, name, value)
+
+    def from_device(self, call: Callable[[], Any], errors: type[Exception] | tuple[type[Exception], ...]) -> Any:
+        """call() on a device: on one of `errors` the process shows the `fault` state with the error's
+        message in its health, until a later call succeeds, and None is returned."""
+        try:
+            value = call()
+        except errors as exc:
+            self.state, self.last_error = "fault", str(exc)
+            return None
+        if self.state == "fault":
+            self.state, self.last_error = "running", ""
+        return value
 
     def sleep(self, seconds: float) -> bool:
         """Sleep unless asked to stop; False when stopping."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -34,6 +35,17 @@ def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02, what: str
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def fault_and_recovery(bus, process: str, fail, heal, message: str) -> None:
+    """After fail() (its device stops answering, say) `process` must show the fault state with `message` in
+    its health; after heal(), be back to running."""
+    health = lambda: json.loads(bus.value(f"{process}.health", "{}"))  # noqa: E731
+    fail()
+    wait_for(lambda: health().get("state") == "fault", 10, what=f"{process} in its fault state")
+    assert message in health()["last_error"]
+    heal()
+    wait_for(lambda: health().get("state") == "running", 10, what=f"{process} running again")
 
 
 def peer(endpoint: str) -> dict:

@@ -3,7 +3,6 @@ emulated streaming balance on loopback UDP (calibration, lost and bad frames, ga
 
 from __future__ import annotations
 
-import json
 import socket
 import struct
 
@@ -17,7 +16,7 @@ from dsim.config import load
 from processes.balance import PROCESS as Balance
 from processes.balance.stream import BalanceError, Device
 from processes.balance.wire import FrameFormat, FrameParser, calibrate
-from tests.conftest import peer, wait_for
+from tests.conftest import fault_and_recovery, peer, wait_for
 from tests.emulators.balance import StreamingBalance
 
 FMT = FrameFormat()
@@ -138,12 +137,8 @@ def test_the_balance_process_on_the_stream_driver_in_a_launched_host(up):
                                                                      abs=1e-4)
             t = np.diff([x.t_ns for x in got])
             assert np.all(t > 0)  # every sample stamped, in order
-            health = lambda: json.loads(bus.value("balance.health", "{}"))  # noqa: E731
-            bal.silent = True
-            wait_for(lambda: health().get("state") == "fault", 10, what="the fault state")
-            assert "no balance frame" in health()["last_error"]
-            bal.silent = False
-            wait_for(lambda: health().get("state") == "running", 10, what="recovery")
+            fault_and_recovery(bus, "balance", lambda: setattr(bal, "silent", True),
+                               lambda: setattr(bal, "silent", False), "no balance frame")
     finally:
         bus.close()
 

@@ -4,8 +4,6 @@ on it in a launched host."""
 
 from __future__ import annotations
 
-import json
-
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -16,7 +14,7 @@ from dsim.spec import Var
 from processes.turntable import PROCESS as Turntable
 from processes.turntable.ascii_protocol import AsciiTable, ProtocolError
 from processes.turntable.rs232 import Device, TableError
-from tests.conftest import peer, wait_for
+from tests.conftest import fault_and_recovery, peer, wait_for
 from tests.emulators.turntable import TableDrive
 
 
@@ -113,11 +111,7 @@ def test_the_turntable_process_on_the_rs232_driver_in_a_launched_host(up):
             wait_for(lambda: bus.value("table.settled") and abs(bus.value("table.psi") - 4.0) < 0.05, 15,
                      what="the table settled at 4°")
             assert bus.read("table.cmd") is None  # a positioning drive: no motor command
-            drive.silent = True
-            health = lambda: json.loads(bus.value("turntable.health", "{}"))  # noqa: E731
-            wait_for(lambda: health().get("state") == "fault", 10, what="the fault state")
-            assert "did not answer" in health()["last_error"]
-            drive.silent = False
-            wait_for(lambda: health().get("state") == "running", 10, what="recovery")
+            fault_and_recovery(bus, "turntable", lambda: setattr(drive, "silent", True),
+                               lambda: setattr(drive, "silent", False), "did not answer")
         finally:
             bus.close()

@@ -17,8 +17,8 @@ import time
 
 from dsim import Process, Var
 
-from .noise import ChannelNoise
 from .daqmx import PARAMS as DAQMX_PARAMS
+from .noise import ChannelNoise
 from .stream import PARAMS as STREAM_PARAMS
 from .stream import BalanceError, frame_format
 
@@ -86,13 +86,9 @@ class Balance(Process):
 
     def step(self):
         now = time.time_ns()
-        try:
-            block = self.dev.samples(self.block)  # a real stream delivers what arrived: more or fewer
-        except BalanceError as exc:
-            self.state, self.last_error = "fault", str(exc)
+        block = self.from_device(lambda: self.dev.samples(self.block), BalanceError)  # a real one: what arrived
+        if block is None:
             return
-        if self.state == "fault":
-            self.state, self.last_error = "running", ""
         problems = getattr(self.dev, "problems", None)
         if problems is not None and (said := problems()):
             self.last_error = said

@@ -79,11 +79,6 @@ class Servos(Process):
                 self.dev.command(cmd)
             except ValueError as exc:  # a malformed command from upstream: keep the last one, say why
                 self.last_error = str(exc)
-        try:
-            theta = self.dev.step(1.0 / self.rate_hz)
-        except ServoError as exc:
-            self.state, self.last_error = "fault", str(exc)
-            return
-        if self.state == "fault":
-            self.state, self.last_error = "running", ""
-        self.write("servos.theta", theta)
+        theta = self.from_device(lambda: self.dev.step(1.0 / self.rate_hz), ServoError)
+        if theta is not None:
+            self.write("servos.theta", theta)

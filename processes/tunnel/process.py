@@ -40,12 +40,9 @@ class Tunnel(Process):
         self.write("tunnel.V_set", self.p["V"])
 
     def step(self):
-        try:
-            V, rho = self.dev.step(1.0 / self.rate_hz, self.value("tunnel.V_set"))
-        except TunnelError as exc:
-            self.state, self.last_error = "fault", str(exc)
+        got = self.from_device(lambda: self.dev.step(1.0 / self.rate_hz, self.value("tunnel.V_set")), TunnelError)
+        if got is None:
             return
-        if self.state == "fault":
-            self.state, self.last_error = "running", ""
+        V, rho = got
         self.write("tunnel.V", V)
         self.write("tunnel.rho", rho)

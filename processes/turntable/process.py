@@ -86,14 +86,10 @@ class Turntable(Process):
 
     def step(self):
         dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
-        try:
-            psi = self.dev.step(dt)  # the table ran a period under the last command
-        except TableError as exc:
-            self.state, self.last_error = "fault", str(exc)
+        psi = self.from_device(lambda: self.dev.step(dt), TableError)  # the table ran a period under the last command
+        if psi is None:
             self.dev.stop()
             return
-        if self.state == "fault":
-            self.state, self.last_error = "running", ""
         ref = self.ref.step(self._psi_ref(), dt)
         out = {}
         if self.positioning:

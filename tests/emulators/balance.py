@@ -7,15 +7,17 @@ skipped: frames lost), `corrupt` (frames with a bad checksum), `garbage` (junk d
 from __future__ import annotations
 
 import socket
-import threading
 import time
 
 from processes.balance.wire import FrameFormat
 
+from .base import Emulator
 
-class StreamingBalance:
+
+class StreamingBalance(Emulator):
     def __init__(self, address: tuple[str, int], fmt: FrameFormat = FrameFormat(), fs: float = 1000.0,
                  per_datagram: int = 5) -> None:
+        super().__init__()
         self.address, self.fmt, self.fs, self.per = address, fmt, fs, per_datagram
         self.raw = [0.0] * len(fmt.channels)
         self.silent = False
@@ -23,16 +25,8 @@ class StreamingBalance:
         self.garbage = b""
         self.counter = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> StreamingBalance:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+    def close(self) -> None:
         self._sock.close()
 
     def _frame(self) -> bytes:

@@ -10,22 +10,22 @@ splits answers into pieces written apart. Every instruction packet received is k
 
 from __future__ import annotations
 
-import os
-import select
 import threading
 import time
-import tty
 
 from processes.servos import protocol2 as p2
 from processes.servos.protocol2 import Inst
+
+from .base import PtyEmulator
 
 MODEL_XM430_W350 = 1020
 TORQUE_ENABLE, HARDWARE_ERROR, GOAL, PRESENT = 64, 70, 116, 132
 TABLE_SIZE = 256
 
 
-class DynamixelBus:
+class DynamixelBus(PtyEmulator):
     def __init__(self, ids: list[int], model: int = MODEL_XM430_W350) -> None:
+        super().__init__()
         self.tables = {i: bytearray(TABLE_SIZE) for i in ids}
         for t in self.tables.values():
             t[0:2] = model.to_bytes(2, "little")
@@ -37,23 +37,8 @@ class DynamixelBus:
         self.chunk = 0  # bytes per write of an answer (0: whole)
         self.received: list[p2.Packet] = []
         self.raw = bytearray()  # every byte received
-        self._master, slave = os.openpty()
-        tty.setraw(slave)
-        self.port = os.ttyname(slave)
-        self._slave = slave  # held open so the pty stays up between the driver's opens
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._parser = p2.Parser()
         self._lock = threading.Lock()
-
-    def __enter__(self) -> DynamixelBus:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        os.close(self._master)
-        os.close(self._slave)
 
     # --- what a test reads and sets
     def position(self, dxl_id: int, address: int = GOAL) -> int:
@@ -64,26 +49,13 @@ class DynamixelBus:
         with self._lock:
             self.tables[dxl_id][HARDWARE_ERROR] = bits
 
-    def inject(self, data: bytes) -> None:
-        """Raw bytes onto the bus, as noise or a stray device would put them."""
-        os.write(self._master, data)
-
     # --- the servos
-    def _serve(self) -> None:
-        parser = p2.Parser()
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                continue
-            try:
-                data = os.read(self._master, 4096)
-            except OSError:
-                return
-            self.raw += data
-            for pkt in parser.feed(data):
-                if pkt.inst != Inst.STATUS:
-                    self.received.append(pkt)
-                    self._answer(pkt)
+    def on_bytes(self, data: bytes) -> None:
+        self.raw += data
+        for pkt in self._parser.feed(data):
+            if pkt.inst != Inst.STATUS:
+                self.received.append(pkt)
+                self._answer(pkt)
 
     def _answer(self, pkt: p2.Packet) -> None:
         with self._lock:
@@ -95,7 +67,7 @@ class DynamixelBus:
             a = self.garbage + a
             step = self.chunk or len(a)
             for k in range(0, len(a), step):
-                os.write(self._master, a[k:k + step])
+                self.write(a[k:k + step])
                 if self.chunk:
                     time.sleep(0.0005)
 

@@ -6,15 +6,14 @@ fault status bit), `chunk` (replies split into pieces written apart). Every requ
 
 from __future__ import annotations
 
-import os
-import select
-import threading
 import time
-import tty
+
+from .base import PtyEmulator
 
 
-class TableDrive:
+class TableDrive(PtyEmulator):
     def __init__(self, psi0: float = 0.0) -> None:
+        super().__init__()
         self.psi, self.setpoint, self.vel = float(psi0), float(psi0), 5.0
         self.silent = self.fault = False
         self.garbage = b""
@@ -22,35 +21,14 @@ class TableDrive:
         self.chunk = 0
         self.lines: list[str] = []
         self._t = time.monotonic()
-        self._master, slave = os.openpty()
-        tty.setraw(slave)
-        self.port, self._slave = os.ttyname(slave), slave
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._buf = bytearray()
 
-    def __enter__(self) -> TableDrive:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        os.close(self._master)
-        os.close(self._slave)
-
-    def _serve(self) -> None:
-        buf = bytearray()
-        while not self._stop.is_set():
-            if not select.select([self._master], [], [], 0.05)[0]:
-                continue
-            try:
-                buf += os.read(self._master, 4096)
-            except OSError:
-                return
-            while b"\r\n" in buf:
-                line, _, rest = bytes(buf).partition(b"\r\n")
-                buf[:] = rest
-                self._reply(line.decode("ascii", "replace"))
+    def on_bytes(self, data: bytes) -> None:
+        self._buf += data
+        while b"\r\n" in self._buf:
+            line, _, rest = bytes(self._buf).partition(b"\r\n")
+            self._buf[:] = rest
+            self._reply(line.decode("ascii", "replace"))
 
     def _move(self) -> None:
         now = time.monotonic()
@@ -64,7 +42,7 @@ class TableDrive:
         if self.silent:
             return
         if self.garbage:
-            os.write(self._master, self.garbage)
+            self.write(self.garbage)
             return
         if self.refuse:
             self.refuse -= 1
@@ -94,6 +72,6 @@ class TableDrive:
         data = out.encode() + b"\r\n"
         step = self.chunk or len(data)
         for k in range(0, len(data), step):
-            os.write(self._master, data[k:k + step])
+            self.write(data[k:k + step])
             if self.chunk:
                 time.sleep(0.0005)
