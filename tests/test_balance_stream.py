@@ -158,3 +158,24 @@ def test_the_daqmx_driver_says_what_it_needs_when_ni_daqmx_is_missing():
 
     with pytest.raises(BalanceError, match=r"needs NI's nidaqmx package .*pip install -e \".\[daqmx\]\""):
         DaqmxDevice(Balance.params)
+
+
+def test_the_stream_driver_reads_a_serial_balance_too():
+    from tests.emulators.base import PtyEmulator
+
+    class SerialBalance(PtyEmulator):
+        def on_bytes(self, data: bytes) -> None:  # it only talks
+            pass
+
+    with SerialBalance() as line:
+        dev = Device(params(stream_source=line.port))
+        try:
+            line.write(b"\x00\x01" + frame(0, [0.1, 0.2, 0.3, 0, 0, 0]) + frame(1, [0.4, 0.5, 0.6, 0, 0, 0])[:9])
+            first = wait_for(lambda: (b := dev.samples(5)).size and [b], 5, what="the first frame")[0]
+            assert first == pytest.approx(np.array([[10.0, 20.0, 3.0]]), abs=1e-4)
+            line.write(frame(1, [0.4, 0.5, 0.6, 0, 0, 0])[9:])  # the rest of a frame split across reads
+            second = wait_for(lambda: (b := dev.samples(5)).size and [b], 5, what="the second frame")[0]
+            assert second == pytest.approx(np.array([[40.0, 50.0, 6.0]]), abs=1e-4)
+            assert dev.parser.garbage == 2 and dev.parser.lost == 0
+        finally:
+            dev.close()

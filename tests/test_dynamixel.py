@@ -173,3 +173,10 @@ def test_a_hardware_error_is_reported_with_its_bits():
 def test_bad_driver_parameters_are_named(change, message):
     with pytest.raises(ValueError, match=message):
         Servos.check_params({**Servos.params, **change})
+
+
+def test_an_error_status_is_a_refusal_that_names_the_servo_and_the_error():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
+        with pytest.raises(ServoError, match="servo 3 refused READ of 4 bytes at 300: access error"):
+            dev.bus.read(3, 300, 4)  # past the control table
