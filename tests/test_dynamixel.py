@@ -169,6 +169,7 @@ def test_a_hardware_error_is_reported_with_its_bits():
     ({"dynamixel_direction": [1] * 11 + [0]}, "must be 1 or -1"),
     ({"dynamixel_registers": {"goal_position": [116, 3]}}, "dynamixel_registers"),
     ({"dynamixel_timeout_s": 0}, "dynamixel_timeout_s must be > 0"),
+    ({"dynamixel_protocol": "1.0"}, "dynamixel_protocol = '1.0' is not one of 2.0"),
 ])
 def test_bad_driver_parameters_are_named(change, message):
     with pytest.raises(ValueError, match=message):

@@ -29,6 +29,7 @@ from . import protocol2 as p2
 
 REGISTERS = {"torque_enable": [64, 1], "hardware_error_status": [70, 1], "goal_position": [116, 4],
              "present_position": [132, 4]}
+CODECS = {"2.0": p2}  # dynamixel_protocol -> the codec module (ServoBus)
 PARAMS = {
     "dynamixel_port": "/dev/ttyUSB0",  # the RS-485 adapter (see README "Running on a real rig": latency timer)
     "dynamixel_baud": 1_000_000,
@@ -39,6 +40,7 @@ PARAMS = {
     "dynamixel_center": 2048,  # ticks at theta + offset = 0
     "dynamixel_timeout_s": 0.02,  # for an answer (a 12-servo SYNC_READ at 1 Mbaud takes ~2 ms)
     "dynamixel_retries": 2,
+    "dynamixel_protocol": "2.0",  # the codec (CODECS)
     "dynamixel_registers": REGISTERS,
 }
 
@@ -60,6 +62,8 @@ def check_params(p: dict[str, Any], n: int = 12) -> None:
                                                                      and 0 <= v[0] < 0xFFFF and v[1] in (1, 2, 4))]
     if not isinstance(reg, dict) or bad:
         raise ValueError(f"dynamixel_registers: {bad or reg} must map {', '.join(REGISTERS)} to [address, 1|2|4 bytes]")
+    if p["dynamixel_protocol"] not in CODECS:
+        raise ValueError(f"dynamixel_protocol = {p['dynamixel_protocol']!r} is not one of {', '.join(CODECS)}")
     if not (p["dynamixel_timeout_s"] > 0 and isinstance(p["dynamixel_retries"], int) and p["dynamixel_retries"] >= 0
             and isinstance(p["dynamixel_baud"], int) and p["dynamixel_baud"] > 0
             and p["dynamixel_ticks_per_rev"] > 0 and isinstance(p["dynamixel_port"], str)):
@@ -72,20 +76,22 @@ class ServoError(RuntimeError):
 
 
 class ServoBus:
-    """Protocol 2.0 transactions on a byte port (pyserial's Serial, or anything with write/read/in_waiting)."""
+    """Transactions on a byte port (pyserial's Serial, or anything with write/read/in_waiting) in a pluggable
+    codec: a module with protocol2.py's packet builders (ping, read, write, sync_read, sync_write), `Parser`,
+    `error_text`, `ALERT` and `Inst.STATUS`. Protocol 2.0 is the one provided."""
 
-    def __init__(self, port: Any, timeout_s: float = 0.02, retries: int = 2) -> None:
+    def __init__(self, port: Any, timeout_s: float = 0.02, retries: int = 2, codec: Any = p2) -> None:
         if not timeout_s > 0 or retries < 0:
             raise ValueError(f"timeout_s = {timeout_s} must be > 0 and retries = {retries} >= 0")
-        self.port, self.timeout_s, self.retries = port, float(timeout_s), int(retries)
-        self.parser = p2.Parser()
+        self.port, self.timeout_s, self.retries, self.codec = port, float(timeout_s), int(retries), codec
+        self.parser = codec.Parser()
 
     def transact(self, packet: bytes, ids: list[int], what: str) -> dict[int, p2.Packet]:
         """Send packet and collect one status from each of ids (none for []); retried whole on a miss."""
         missing: list[int] = list(ids)
         for _ in range(self.retries + 1):
             self.port.reset_input_buffer()
-            self.parser = p2.Parser()  # a stale half packet must not swallow the new answers
+            self.parser = self.codec.Parser()  # a stale half packet must not swallow the new answers
             self.port.write(packet)
             if not ids:
                 return {}
@@ -94,7 +100,7 @@ class ServoBus:
             if not missing:
                 for i in ids:
                     if got[i].error & 0x7F:
-                        raise ServoError(f"servo {i} refused {what}: {p2.error_text(got[i].error)}")
+                        raise ServoError(f"servo {i} refused {what}: {self.codec.error_text(got[i].error)}")
                 return got
         dropped = self.parser.crc_errors + self.parser.garbage
         raise ServoError(f"servo{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} did not answer "
@@ -107,27 +113,29 @@ class ServoBus:
         while len(got) < len(ids) and time.monotonic() < end:
             data = self.port.read(max(1, self.port.in_waiting))
             for pkt in self.parser.feed(data):
-                if pkt.inst == p2.Inst.STATUS and pkt.id in ids and pkt.id not in got:
+                if pkt.inst == self.codec.Inst.STATUS and pkt.id in ids and pkt.id not in got:
                     got[pkt.id] = pkt
         return got
 
     def ping(self, dxl_id: int) -> p2.Packet:
-        return self.transact(p2.ping(dxl_id), [dxl_id], "PING")[dxl_id]
+        return self.transact(self.codec.ping(dxl_id), [dxl_id], "PING")[dxl_id]
 
     def read(self, dxl_id: int, address: int, length: int) -> bytes:
-        pkt = self.transact(p2.read(dxl_id, address, length), [dxl_id], f"READ of {length} bytes at {address}")[dxl_id]
+        pkt = self.transact(self.codec.read(dxl_id, address, length), [dxl_id],
+                            f"READ of {length} bytes at {address}")[dxl_id]
         if len(pkt.params) != length:
             raise ServoError(f"servo {dxl_id} answered READ at {address} with {len(pkt.params)} bytes, not {length}")
         return pkt.params
 
     def write(self, dxl_id: int, address: int, data: bytes) -> None:
-        self.transact(p2.write(dxl_id, address, data), [dxl_id], f"WRITE at {address}")
+        self.transact(self.codec.write(dxl_id, address, data), [dxl_id], f"WRITE at {address}")
 
     def sync_write(self, address: int, length: int, data: dict[int, bytes]) -> None:
-        self.transact(p2.sync_write(address, length, data), [], "SYNC_WRITE")
+        self.transact(self.codec.sync_write(address, length, data), [], "SYNC_WRITE")
 
     def sync_read(self, address: int, length: int, ids: list[int]) -> dict[int, p2.Packet]:
-        got = self.transact(p2.sync_read(address, length, ids), ids, f"SYNC_READ of {length} bytes at {address}")
+        got = self.transact(self.codec.sync_read(address, length, ids), ids,
+                            f"SYNC_READ of {length} bytes at {address}")
         for i, pkt in got.items():
             if len(pkt.params) != length:
                 raise ServoError(f"servo {i} answered SYNC_READ with {len(pkt.params)} bytes, not {length}")
@@ -171,7 +179,7 @@ class Device:
 
             # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
             port = serial.Serial(p["dynamixel_port"], p["dynamixel_baud"], timeout=min(0.005, p["dynamixel_timeout_s"]))
-        self.bus = ServoBus(port, p["dynamixel_timeout_s"], p["dynamixel_retries"])
+        self.bus = ServoBus(port, p["dynamixel_timeout_s"], p["dynamixel_retries"], CODECS[p["dynamixel_protocol"]])
         self._goal: np.ndarray | None = None
         self._sent: np.ndarray | None = None
         for i in self.ids:
@@ -191,7 +199,7 @@ class Device:
             self._sent = self._goal
         addr, n = self.reg["present_position"]
         got = self.bus.sync_read(addr, n, self.ids)
-        alerts = [i for i in self.ids if got[i].error & p2.ALERT]
+        alerts = [i for i in self.ids if got[i].error & self.bus.codec.ALERT]
         if alerts:
             a, m = self.reg["hardware_error_status"]
             bits = {i: int.from_bytes(self.bus.read(i, a, m), "little") for i in alerts}
