@@ -178,5 +178,11 @@ def test_settled_only_at_the_target_and_still():
         ref.step(2.0, dt)
     assert not any(s.update(ref, 2.0, 0.0, dt) for _ in range(49))  # not yet held 0.25 s
     assert s.update(ref, 2.0, 0.0, dt)
-    assert not s.update(ref, 2.0, 0.5, dt)  # moving again
+    assert not s.update(ref, 2.0, 0.6, dt)  # moving again
     assert not s.update(ref, 2.07, 0.0, dt)  # off by more than the tolerance
+    # at rest the encoder flicks by a count, its filtered rate ~0.1°/s: still settled, held from the first
+    flicks = [s.update(ref, 2.0 + 0.001 * (k % 2), 0.1 * (-1) ** k, dt) for k in range(60)]
+    assert not any(flicks[:49]) and all(flicks[50:])
+    # but a creep of 0.2°/s within the tolerance is not settled
+    s.update(ref, 2.07, 0.0, dt)
+    assert not any(s.update(ref, 2.0 + 0.2 * k * dt, 0.2, dt) for k in range(60))

@@ -52,13 +52,27 @@ class Reference:
 
 class Settled:
     """The table is settled when the reference ramp is done and psi has stayed within `tol` of the
-    target, at less than `rate_tol`, for `hold_s`: what the experiment waits for before it averages."""
+    target for `hold_s`, moving on average slower than `rate_tol` over that hold: what the experiment
+    waits for before it averages. At rest the encoder can flick by a count, and the filtered rate of
+    one flick (a count over tf + dt) is about rate_tol itself, so the instantaneous rate only has to
+    stay under FLICK × rate_tol; it is the hold's mean rate that must stay under rate_tol."""
+
+    FLICK = 5.0
 
     def __init__(self, tol: float, rate_tol: float, hold_s: float) -> None:
         self.tol, self.rate_tol, self.hold_s = tol, rate_tol, hold_s
         self.since = 0.0
+        self.start = 0.0  # psi when the hold began
 
     def update(self, ref: Reference, psi: float, rate: float, dt: float) -> bool:
-        still = ref.value == ref.target and abs(psi - ref.target) <= self.tol and abs(rate) <= self.rate_tol
-        self.since = self.since + dt if still else 0.0
+        still = (ref.value == ref.target and abs(psi - ref.target) <= self.tol
+                 and abs(rate) <= self.FLICK * self.rate_tol)
+        if still and self.since > 0 and abs(psi - self.start) > self.rate_tol * max(self.since, self.hold_s):
+            still = False  # creeping: faster than rate_tol on average since the hold began
+        if not still:
+            self.since = 0.0
+        elif self.since == 0.0:
+            self.start, self.since = psi, dt
+        else:
+            self.since += dt
         return self.since >= self.hold_s
