@@ -179,3 +179,11 @@ def test_the_stream_driver_reads_a_serial_balance_too():
             assert dev.parser.garbage == 2 and dev.parser.lost == 0
         finally:
             dev.close()
+
+
+@given(st.binary(max_size=400))
+def test_the_frame_parser_takes_any_bytes_without_raising(data):
+    parser = FrameParser(FMT)
+    out = parser.feed(data)
+    assert out.shape[1] == 6 and len(out) <= len(data) // FMT.size
+    assert len(parser.buf) < FMT.size  # nothing piles up: at most one unfinished frame waits

@@ -181,3 +181,11 @@ def test_an_error_status_is_a_refusal_that_names_the_servo_and_the_error():
         dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
         with pytest.raises(ServoError, match="servo 3 refused READ of 4 bytes at 300: access error"):
             dev.bus.read(3, 300, 4)  # past the control table
+
+
+@given(st.binary(max_size=300))
+def test_the_parser_takes_any_bytes_without_raising(data):
+    parser = p2.Parser()
+    for pkt in parser.feed(data):
+        assert 0 <= pkt.id <= 0xFF and isinstance(pkt.params, bytes)
+    assert len(parser.buf) <= len(data)

@@ -8,6 +8,8 @@ import math
 
 import pytest
 import serial
+from hypothesis import given
+from hypothesis import strategies as st
 
 from processes.tunnel import PROCESS as Tunnel
 from processes.tunnel.freestream import density
@@ -62,3 +64,13 @@ def test_manual_tunnel_speed_is_what_the_operator_sets(up):
     assert u.dsim("set", "tunnel.V_set", "14.5").returncode == 0
     wait_for(lambda: echo("tunnel.V")["value"] == 14.5, 10, interval=0.2, what="tunnel.V at the entry")
     assert echo("tunnel.rho")["value"] == pytest.approx(density(101325.0, 293.15))
+
+
+@given(st.binary(max_size=40))
+def test_any_pitot_line_parses_or_is_a_named_error(line):
+    try:
+        q, t = parse_line(line)
+    except ValueError as exc:
+        assert "pitot line" in str(exc)
+    else:
+        assert abs(q) < 2000 and -30 < t < 60

@@ -115,3 +115,13 @@ def test_the_turntable_process_on_the_rs232_driver_in_a_launched_host(up):
                                lambda: setattr(drive, "silent", False), "did not answer")
         finally:
             bus.close()
+
+
+@given(st.binary(max_size=40))
+def test_any_reply_parses_or_is_a_named_protocol_error(line):
+    proto = AsciiTable()
+    for parse in (proto.parse_ok, proto.parse_position, proto.parse_status):
+        try:
+            parse(line)
+        except ProtocolError as exc:
+            assert str(exc)
