@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import yaml
@@ -72,9 +73,10 @@ def rig_hosts(src: Path, dst: Path, host: str | None) -> list[str]:
     return list(hraw["processes"])
 
 
-def measure(src: Path, host: str | None = None, seconds: float = 20.0, warmup: float = 5.0,
-            say=lambda *a: None) -> dict:
-    """Run the non-job processes of one host of `src` and measure them; the report as a dict."""
+@contextmanager
+def running_rig(src: Path, host: str | None = None, say=lambda *a: None):
+    """The non-job processes of one host of `src` running under `dsim up` on a fresh session and port,
+    all in the `running` state: yields (launcher Popen, a CLI bus on the session, process names)."""
     with tempfile.TemporaryDirectory() as tmp:
         hosts = Path(tmp) / "hosts.yaml"
         names = rig_hosts(src, hosts, host)
@@ -96,12 +98,7 @@ def measure(src: Path, host: str | None = None, seconds: float = 20.0, warmup: f
                 while time.monotonic() < deadline and not all(health(bus, n).get("state") == "running"
                                                                for n in names):
                     time.sleep(0.2)
-                say(f"all running; warm-up {warmup:g} s")
-                time.sleep(warmup)
-                h0, c0, t0 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
-                say(f"measuring {seconds:g} s")
-                time.sleep(seconds)
-                h1, c1, t1 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
+                yield up, bus, names
             finally:
                 bus.close()
         finally:
@@ -110,6 +107,18 @@ def measure(src: Path, host: str | None = None, seconds: float = 20.0, warmup: f
                 up.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 os.killpg(up.pid, signal.SIGKILL)
+
+
+def measure(src: Path, host: str | None = None, seconds: float = 20.0, warmup: float = 5.0,
+            say=lambda *a: None) -> dict:
+    """Run the non-job processes of one host of `src` and measure them; the report as a dict."""
+    with running_rig(src, host, say) as (up, bus, names):
+        say(f"all running; warm-up {warmup:g} s")
+        time.sleep(warmup)
+        h0, c0, t0 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
+        say(f"measuring {seconds:g} s")
+        time.sleep(seconds)
+        h1, c1, t1 = {n: health(bus, n) for n in names}, tree_cpu_s(up.pid), time.monotonic()
     procs = {}
     for n in names:
         a, b = h0[n], h1[n]

@@ -1,0 +1,129 @@
+#!/usr/bin/env python3
+"""Soak the simulated rig: run it for a long time and print, as JSON, what wears: missed ticks per process,
+its receive latency percentiles, and memory growth.
+
+    python tools/soak.py --minutes 30 [--hosts hosts.yaml] [--interval 10] [--warmup 20]
+
+Every non-job process of one host runs under `dsim up` on a fresh session (tools/bench_rig.py). After the
+warm-up, every `--interval` seconds each process's health (`<p>.health`: steps, overruns, skipped ticks,
+the latency of the frames it received) and its resident memory (/proc/<pid>/status VmRSS) are read.
+Per process: missed ticks (skipped, never run) and late ones (overruns) as a share of its ticks; the
+median of its rx latency p50 readings and the largest p99; RSS after the warm-up, at the end, and the
+growth between, with the slope of a line through the readings (a leak shows as a steady slope, a
+one-off allocation does not). Targets (issue 8): < 0.1 % missed ticks, < 10 % memory growth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+from bench_rig import running_rig  # noqa: E402
+
+from dsim.cli import health  # noqa: E402
+
+
+def process_pids(root: int) -> dict[str, int]:
+    """name -> pid of the launcher's children (`python -m dsim.run HOSTS NAME`)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == root and b"dsim.run" in argv:
+            out[argv[argv.index(b"dsim.run") + 2].decode()] = int(d.name)
+    return out
+
+
+def rss_kb(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def summarise(readings: list[dict], t: list[float]) -> dict:
+    """Per-process figures from the readings ({name: {health..., rss_kb}} at times t)."""
+    out = {}
+    for n in readings[0]:
+        hs = [r[n] for r in readings]
+        a, b = hs[0], hs[-1]
+        steps = b.get("steps", 0) - a.get("steps", 0)
+        skipped = b.get("skipped", 0) - a.get("skipped", 0)
+        late = b.get("overruns", 0) - a.get("overruns", 0)
+        ticks = steps + skipped
+        rss = np.array([h["rss_kb"] for h in hs if h.get("rss_kb")], float)
+        tt = np.array([ti for ti, h in zip(t, hs) if h.get("rss_kb")], float)
+        timed = bool(b.get("target_hz")) and ticks > 0
+        p50 = [h["rx_latency_p50_us"] for h in hs if h.get("rx_latency_p50_us")]
+        p99 = [h["rx_latency_p99_us"] for h in hs if h.get("rx_latency_p99_us")]
+        out[n] = {
+            "target_hz": b.get("target_hz", 0.0), "ticks": ticks if timed else None,
+            "missed_pct": round(100.0 * skipped / ticks, 4) if timed else None,
+            "late_pct": round(100.0 * late / ticks, 4) if timed else None,
+            "rx_latency_p50_us_median": round(float(np.median(p50)), 1) if p50 else None,
+            "rx_latency_p99_us_max": round(float(np.max(p99)), 1) if p99 else None,
+            "rss_mb_start": round(rss[0] / 1024, 1) if len(rss) else None,
+            "rss_mb_end": round(rss[-1] / 1024, 1) if len(rss) else None,
+            "rss_growth_pct": round(100.0 * (rss[-1] / rss[0] - 1), 2) if len(rss) else None,
+            "rss_slope_mb_per_h": round(float(np.polyfit(tt, rss, 1)[0]) * 3600 / 1024, 2) if len(rss) > 2 else None,
+            "state": b.get("state"), "last_error": b.get("last_error") or None,
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hosts", type=Path, default=ROOT / "hosts.yaml")
+    ap.add_argument("--host", default=None)
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--interval", type=float, default=10.0, help="seconds between readings")
+    ap.add_argument("--warmup", type=float, default=20.0, help="seconds before the first reading")
+    a = ap.parse_args(argv)
+    if not (a.minutes > 0 and a.interval > 0 and a.warmup >= 0):
+        ap.error("--minutes and --interval must be > 0, --warmup >= 0")
+    say = lambda *m: print("[soak]", *m, file=sys.stderr, flush=True)  # noqa: E731
+    readings, t = [], []
+    with running_rig(a.hosts, a.host, say) as (up, bus, names):
+        say(f"all running; warm-up {a.warmup:g} s")
+        time.sleep(a.warmup)
+        pids = process_pids(up.pid)
+        t0 = time.monotonic()
+        end = t0 + 60.0 * a.minutes
+        while True:
+            now = time.monotonic()
+            readings.append({n: {**health(bus, n), "rss_kb": rss_kb(pids[n]) if n in pids else None}
+                             for n in names})
+            t.append(now - t0)
+            if now >= end:
+                break
+            say(f"{(now - t0) / 60:.1f} of {a.minutes:g} min")
+            time.sleep(min(a.interval, max(0.0, end - time.monotonic())))
+    procs = summarise(readings, t)
+    timed = [p for p in procs.values() if p["missed_pct"] is not None]
+    grown = [p for p in procs.values() if p["rss_growth_pct"] is not None]
+    report = {"minutes": round(t[-1] / 60, 2), "readings": len(readings), "processes": procs,
+              "targets": {"missed_lt_0.1pct": all(p["missed_pct"] < 0.1 for p in timed),
+                          "memory_growth_lt_10pct": all(p["rss_growth_pct"] < 10 for p in grown)}}
+    print(json.dumps(report, indent=1))
+    return 0 if all(report["targets"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
