@@ -84,7 +84,7 @@ class FrameParser:
                     gap = (c - self._last - 1) % (1 << fmt.counter_bits)
                     self.lost += gap if gap < 1 << (fmt.counter_bits - 1) else 0  # else: a repeat, not a gap
                 self._last = c
-            out.append([values[k] for k in fmt.channels])
+            out.append([values[i] for i in fmt.channels])
         return np.array(out, float).reshape(-1, len(fmt.channels))
 
 

@@ -9,9 +9,9 @@
       - wandering: {samples: 60, seed: 1}                 # pseudo-random inputs (fraction / bounds)
       - optimisation: {CLt: 0.65, samples: 15}            # Algorithm 1
 
-Every phase may override settle_s and average_s. An optional `zero: {every: 20, settle_s: 2, average_s: 20}`
-takes wind-off zeros of the balance (its drift) before the first sample and then every `every` samples. `load_matrix` checks everything and names the phase
-and key of any mistake.
+Every phase may override settle_s and average_s. An optional `zero: {every: 20, settle_s: 2,
+average_s: 20}` takes wind-off zeros of the balance (its drift) before the first sample and then every
+`every` samples. `load_matrix` checks everything and names the phase and key of any mistake.
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
 samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
 before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
-zeros.jsonl, baseline.json, misalignment.json, training.jsonl, model.npz, run.json) and, at the end, its report (report.py). The optimiser never reads truth.*.
+zeros.jsonl, baseline.json, misalignment.json, training.jsonl, model.npz, run.json) and, at the end,
+its report (report.py). The optimiser never reads truth.*.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ import math
 
 from dsim import Process, Var
 
-from .pid import PID, Derivative
+from .pid import PID
 from .rs232 import PARAMS as RS232_PARAMS
 from .rs232 import TableError
 from .table import Reference, Settled
@@ -80,8 +80,6 @@ class Turntable(Process):
         self.pid = PID(p["kp"], p["ki"], p["kd"], beta=p["beta"], tf=p["tf_s"])
         self.pid.start(self.ref.value, psi)
         self.positioning = bool(getattr(self.dev, "positioning", False))
-        self.d = Derivative(p["tf_s"])  # the rate of a positioning drive (the PID has its own)
-        self.d.start(psi)
         self.settled = Settled(p["settle_tol_deg"], p["settle_rate_dps"], p["settle_hold_s"])
 
     def step(self):
@@ -94,7 +92,7 @@ class Turntable(Process):
         out = {}
         if self.positioning:
             self.dev.command(ref)
-            rate = self.d.update(psi, dt)
+            rate = self.pid.d.update(psi, dt)  # the PID's own rate filter: the PID itself does not run
         else:
             out["table.cmd"] = u = self.pid.update(ref, psi, dt)
             self.dev.command(u)
