@@ -29,7 +29,7 @@ hosts:
       turntable:             # positioning drive on RS-232 (processes/turntable/ascii_protocol.py)
         module: processes.turntable
         driver: rs232
-        params: {table_port: /dev/ttyS0, table_baud: 115200, psi_rate_max_dps: 10.0}
+        params: {table_port: /dev/ttyS0, table_baud: 115200, psi_rate_max_dps: 10.0, estop_required: true}
       servos:                # 12 Dynamixel X servos on RS-485 (FTDI adapter, latency timer 1 ms)
         module: processes.servos
         driver: dynamixel
@@ -39,6 +39,10 @@ hosts:
           dynamixel_ids: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
           dynamixel_offset_deg: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
           dynamixel_direction: [1, -1, 1, -1, 1, -1, 1, -1, 1, -1, 1, -1]
+          estop_required: true   # held until the e-stop process is heard
+      estop:                 # beside the actuators: a lost link to it stops them too; stays pressed across a restart
+        module: processes.estop
+        params: {latch_file: runs/estop.json}
   vision:                    # the vision PC: the five cameras on USB3
     hostnames: [vision-pc]
     address: 192.168.10.2

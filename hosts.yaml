@@ -23,12 +23,16 @@ hosts:
       turntable:             # opt.psi_ref -> table.psi at 200 Hz; hides eps_true
         module: processes.turntable
         driver: sim
+        params: {estop_required: true}   # stopped until the e-stop below is heard
       servos:                # control.theta_cmd -> servos.theta, truth.z at 200 Hz
         module: processes.servos
         driver: sim
+        params: {estop_required: true}
       cameras:               # 2-D centroids of 15 markers in 5 cameras at 250 Hz
         module: processes.cameras
         driver: sim
+      estop:                 # estop.active: `dsim set estop.active true` holds the servos and stops the table
+        module: processes.estop
       # --- sensing
       vision:                # cameras.centroids -> vision.z [12] mm in F_B, at the cameras' 250 Hz
         module: processes.vision

@@ -27,7 +27,7 @@ import zenoh
 
 from . import codec, keys
 from .codec import FULL, FrameError
-from .spec import Var, VarError
+from .spec import NoAnswer, Var, VarError
 
 log = logging.getLogger("dsim.bus")
 
@@ -39,16 +39,25 @@ HEADROOM = 1.25  # the limit is 1.25 frames per sync period on average
 
 
 class Sample(NamedTuple):
-    """A value in the local table with its write time (ns since the epoch) and sequence number."""
+    """A value in the local table with its write time (ns since the epoch) and sequence number, and when
+    its owner last sent or confirmed it (`rx_ns`, this machine's monotonic clock)."""
 
     value: Any
     t_ns: int
     seq: int
     incarnation: int = 0
+    rx_ns: int = 0
 
     @property
     def age(self) -> float:
+        """Seconds since the owner wrote the value (the writer's clock)."""
         return (time.time_ns() - self.t_ns) * 1e-9
+
+    @property
+    def silence(self) -> float:
+        """Seconds since the owner last sent or confirmed this value (`Bus.confirm`), by this machine's clock:
+        what an actuator watches to know its command is still meant, whatever the clocks of other hosts say."""
+        return (time.monotonic_ns() - self.rx_ns) * 1e-9
 
 
 @dataclass
@@ -151,7 +160,7 @@ class Bus:
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
-        # name -> (value, t_ns, seq, incarnation), a Sample's fields: a plain tuple costs a third of a Sample to
+        # name -> (value, t_ns, seq, incarnation, rx_ns), a Sample's fields: a plain tuple costs a third of a Sample to
         # build, and most stored values are overwritten unread
         self._table: dict[str, tuple] = {}
         self._owner: dict[str, str] = {}  # remote variable -> owning process
@@ -258,6 +267,7 @@ class Bus:
     def _commit(self, checked: list[tuple[str, str, Any, Any]], t_ns: int | None) -> list[int]:
         """Store checked writes in the table and in the next frame, with one timestamp; their seqs."""
         t = time.time_ns() if t_ns is None else int(t_ns)
+        mono = time.monotonic_ns()
         seqs = []
         with self._lock:
             # locals: this loop runs for every variable written, often thousands of times a second; the pending
@@ -267,7 +277,7 @@ class Bus:
                 seq = last[name] + 1
                 last[name] = seq
                 seqs.append(seq)
-                table[name] = (v, t, seq, inc)
+                table[name] = (v, t, seq, inc, mono)
                 if kind == "state":
                     pending[name] = (name, seq, t, wired)
                 elif kind == "stream":
@@ -278,6 +288,23 @@ class Bus:
             if self._waiting:
                 self._changed.notify_all()
         return seqs
+
+    def confirm(self, names: Iterable[str], older_than: float = 0.0) -> None:
+        """Send again, with the next frame, the current value of each of these state outputs that was not sent
+        in the last `older_than` seconds, with its seq and time unchanged: readers learn it still stands
+        (their `Sample.silence` restarts) and nothing else changes for them."""
+        now = time.monotonic_ns()
+        limit = int(older_than * 1e9)
+        with self._lock:
+            for name in names:
+                s = self._table.get(name)
+                if s is None or name in self._pending_state or now - s[4] < limit:
+                    continue
+                spec = self.outputs[name]
+                if spec.kind != "state":
+                    raise VarError(f"{name} is a {spec.kind}: only state variables are confirmed")
+                self._pending_state[name] = (name, s[2], s[1], spec.encode(s[0])[1])
+                self._table[name] = (*s[:4], now)
 
     def end_step(self) -> None:
         """Send what changed: now if the rate budget allows, else from the flusher when it does."""
@@ -414,7 +441,7 @@ class Bus:
         {ok, var, seq, value}. VarError carries a refusal, or says that the owner did not answer."""
         replies = self.query(keys.setter(self.session_name, process), {"var": name, "value": value}, timeout)
         if not replies:
-            raise VarError(f"{process} (owner of {name}) did not answer the set request within {timeout:g} s")
+            raise NoAnswer(f"{process} (owner of {name}) did not answer the set request within {timeout:g} s")
         ok, answer = replies[0]
         if not ok:
             raise VarError(f"{process} refused: {answer}")
@@ -506,6 +533,7 @@ class Bus:
 
         frame_t_ns: the header time of a live frame, for the transit latency; None for merged catch-ups."""
         now = time.time_ns()
+        mono = time.monotonic_ns()
         changed = False
         wanted = self._want_cache
         for name, seq, t_ns, value in entries:
@@ -525,10 +553,12 @@ class Bus:
             old = self._table.get(name)
             if old is not None and old[3] == incarnation:
                 if seq <= old[2]:
+                    if seq == old[2]:  # the owner confirms the value it holds
+                        self._table[name] = (*old[:4], mono)
                     continue
                 if spec.kind == "stream" and seq > old[2] + 1:
                     self.rx.lost += seq - old[2] - 1
-            s = (v, t_ns, seq, incarnation)
+            s = (v, t_ns, seq, incarnation, mono)
             self._table[name] = s
             changed = True
             if spec.kind == "stream":

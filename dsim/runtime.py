@@ -17,11 +17,13 @@ import numpy as np
 
 from .bus import Bus, Sample
 from .rate import RateLoop, lower_timer_slack
-from .spec import Var, VarError
+from .spec import NoAnswer, Var
 
 log = logging.getLogger("dsim.runtime")
 HEALTH_PERIOD = 0.5
 TRUTH = "truth."  # the simulation's ground truth: only sim drivers touch it
+CONFIRM_S = 0.02  # a command not written for this long is confirmed (sent again unchanged)
+ESTOP = "estop.active"  # the emergency stop (processes/estop): every actuator watches it
 
 
 def health_var(process: str) -> Var:
@@ -39,6 +41,10 @@ class Process:
     rate: ClassVar[float | None] = None
     outputs: ClassVar[tuple[Var, ...]] = ()
     inputs: ClassVar[tuple[str, ...]] = ()
+    # Outputs that actuators obey: while the process runs they are confirmed every CONFIRM_S even when
+    # unchanged (from the rate loop itself, so a hung step falls silent too), and an actuator whose
+    # command falls silent goes to its safe state (`guard`).
+    commands: ClassVar[tuple[str, ...]] = ()
     # What only the `sim` driver (the physical twin) writes and reads: the simulation's ground truth
     # (`truth.*`). No other driver sees them, and no variable outside these may be named truth.*.
     sim_outputs: ClassVar[tuple[Var, ...]] = ()
@@ -66,6 +72,9 @@ class Process:
         self._stop = threading.Event()
         self._step_s = np.zeros(4096)
         self._steps = 0
+        self._confirm_at = 0.0
+        self.safe = ""  # why this actuator is in its safe state; "" when it is not (`guard`)
+        self.fault = ""  # the device's last error while it lasts (`from_device`)
 
     # --- declared interface
     @classmethod
@@ -141,10 +150,10 @@ class Process:
 
     def request_set(self, name: str, value: Any) -> dict[str, Any]:
         """Set another process's settable variable through its owner (as `dsim set` does); the owner's answer.
-        VarError when the owner is unknown (not yet discovered: read one of its variables first), refuses or is silent."""
+        VarError when the owner refuses; NoAnswer (a VarError) when it is unknown (not discovered yet) or silent."""
         owner = self.bus.owner(name)
         if owner is None:
-            raise VarError(f"cannot set {name}: its owner is not known to {self.name} (no frame of it seen yet)")
+            raise NoAnswer(f"cannot set {name}: its owner is not known to {self.name} (no frame of it seen yet)")
         return self.bus.request_set(owner, name, value)
 
     def from_device(self, call: Callable[[], Any], errors: type[Exception] | tuple[type[Exception], ...]) -> Any:
@@ -153,11 +162,41 @@ class Process:
         try:
             value = call()
         except errors as exc:
-            self.state, self.last_error = "fault", str(exc)
+            self.fault = str(exc)
             return None
-        if self.state == "fault":
-            self.state, self.last_error = "running", ""
+        self.fault = ""
         return value
+
+    def silent(self, name: str, limit: float) -> str:
+        """'' while the owner of `name` has sent or confirmed it within `limit` s, else what is wrong."""
+        s = self.read(name)
+        if s is None:
+            return f"no {name} yet"
+        return f"{name} silent for over {limit * 1e3:.0f} ms" if s.silence > limit else ""
+
+    def estop(self, limit: float, required: bool) -> str:
+        """'' unless the emergency stop is pressed, or its process, once heard, fell silent for `limit` s
+        (a lost e-stop stops the rig). Required: none heard yet is a reason too; else a session without
+        an e-stop process has none."""
+        s = self.read(ESTOP)
+        if s is None:
+            return f"no {ESTOP} yet" if required else ""
+        return "e-stop pressed" if s.value else self.silent(ESTOP, limit)
+
+    def guard(self, var: str, *reasons: str) -> str:
+        """An actuator's safe-state bookkeeping: the first non-empty reason (or '') becomes `self.safe`; a change
+        is written to `var`, logged, and shown in the health (state `safe`, the reason as its last error,
+        unless a device fault outranks it). Reasons are fixed texts (a limit, not a running count), so that
+        a change means a new reason."""
+        why = next((r for r in reasons if r), "")
+        if why != self.safe:
+            if why:  # a warning when it leaves normal operation; start-up's reasons are no news
+                log.log(logging.INFO if self.safe else logging.WARNING, "%s: safe state: %s", self.name, why)
+            else:
+                log.info("%s: safe state left (was: %s)", self.name, self.safe)
+            self.safe = why
+            self.write(var, why)
+        return why
 
     def sleep(self, seconds: float) -> bool:
         """Sleep unless asked to stop; False when stopping."""
@@ -167,6 +206,9 @@ class Process:
     def _timed_step(self) -> None:
         t = time.perf_counter()
         self.step()
+        if self.commands and t >= self._confirm_at:
+            self._confirm_at = t + CONFIRM_S
+            self.bus.confirm(self.commands, CONFIRM_S)
         self.bus.end_step()
         self._step_s[self._steps % len(self._step_s)] = time.perf_counter() - t
         self._steps += 1
@@ -177,15 +219,25 @@ class Process:
         loop = self.loop.stats() if self.loop else {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
         lat50, lat99 = self.bus.rx.latency_us()
         rx = self.bus.rx
+        state = self.state
+        if state == "running":  # a device fault, then a safe state, show over plain running
+            state = "fault" if self.fault else "safe" if self.safe else state
         return {
-            "state": self.state, "target_hz": self.rate_hz or 0.0, **loop,
+            "state": state, "target_hz": self.rate_hz or 0.0, **loop,
             "overruns": self.loop.overruns if self.loop else 0, "skipped": self.loop.skipped if self.loop else 0,
             "steps": self._steps, "step_p50_us": float(p50), "step_p99_us": float(p99), "cpu_pct": cpu_pct,
             "tx_frames": self.bus.tx_frames, "rx_frames": rx.frames, "rx_rejected": rx.rejected, "rx_lost": rx.lost,
             "rx_repairs": rx.repairs,
             "rx_latency_p50_us": lat50, "rx_latency_p99_us": lat99,
-            "last_error": self.last_error or rx.last_error,
+            "last_error": self.last_error if self.state == "fault" else (  # a crash's cause first
+                self.fault or self.safe or self.last_error or rx.last_error),
         }
+
+    def _confirm_loop(self) -> None:
+        """The commands of an event-driven process, confirmed from a thread of their own."""
+        while not self._stop.wait(CONFIRM_S):
+            self.bus.confirm(self.commands, CONFIRM_S)
+            self.bus.end_step()
 
     def _health_loop(self) -> None:
         while not self._stop.wait(HEALTH_PERIOD):
@@ -209,10 +261,15 @@ class Process:
         self._cpu_mark = (time.perf_counter(), time.process_time())
         health = threading.Thread(target=self._health_loop, name=f"dsim-health-{self.name}", daemon=True)
         health.start()
+        threads = [health]
+        if self.commands and not self.rate_hz:
+            threads.append(threading.Thread(target=self._confirm_loop, name=f"dsim-confirm-{self.name}", daemon=True))
+            threads[-1].start()
         code = 0
         try:
             self.setup()
             self.state = "running"
+            self._write_health()  # at once: `dsim ls`, the monitor and the launcher's restarts see it up
             self.run()
         except Exception as exc:  # noqa: BLE001 - report, then exit non-zero so the launcher restarts us
             self.state = "fault"
@@ -226,7 +283,8 @@ class Process:
             except Exception:  # noqa: BLE001
                 log.error("%s teardown failed:\n%s", self.name, traceback.format_exc())
                 code = code or 1
-            health.join()
+            for t in threads:
+                t.join()
             if code == 0:
                 self.state = "stopped"
             self._write_health()  # the last word: `dsim ls` and the monitor show a fault and its cause

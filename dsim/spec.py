@@ -24,6 +24,10 @@ class VarError(ValueError):
     """A value or a variable was refused; the message names the variable, the value and the rule."""
 
 
+class NoAnswer(VarError):
+    """A variable's owner is not known or did not answer (yet): worth asking again, unlike a refusal."""
+
+
 def _show(value: Any, limit: int = 60) -> str:
     text = repr(value.tolist()) if isinstance(value, np.ndarray) else repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

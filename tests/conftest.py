@@ -9,13 +9,16 @@ import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import zenoh
 
-from dsim.bus import Bus, zenoh_config
+from dsim.bus import Bus, Sample, zenoh_config
+from dsim.runtime import CONFIRM_S
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,15 +40,57 @@ def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02, what: str
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-def fault_and_recovery(bus, process: str, fail, heal, message: str) -> None:
+def confirmed(bus: Bus, *commands: str) -> bool:
+    """Confirm commands as their owner's runtime does (an actuator holds when they fall silent); True."""
+    bus.confirm(commands)
+    bus.end_step()
+    return True
+
+
+@contextmanager
+def commanding(bus: Bus, *commands: str):
+    """While inside, the bus's commands are confirmed every CONFIRM_S from a thread, as a process's runtime
+    does: for a test that plays the optimiser or the controller to the actuators."""
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(CONFIRM_S):
+            confirmed(bus, *commands)
+    t = threading.Thread(target=loop, daemon=True)
+    t.start()
+    try:
+        yield bus
+    finally:
+        stop.set()
+        t.join()
+
+
+def fault_and_recovery(bus, process: str, fail, heal, message: str, commands: tuple[str, ...] = ()) -> None:
     """After fail() (its device stops answering, say) `process` must show the fault state with `message` in
-    its health; after heal(), be back to running."""
-    health = lambda: json.loads(bus.value(f"{process}.health", "{}"))  # noqa: E731
+    its health; after heal(), be back to running. `commands`: the bus's, confirmed meanwhile."""
+    health = lambda: confirmed(bus, *commands) and json.loads(bus.value(f"{process}.health", "{}"))  # noqa: E731
     fail()
     wait_for(lambda: health().get("state") == "fault", 10, what=f"{process} in its fault state")
     assert message in health()["last_error"]
     heal()
     wait_for(lambda: health().get("state") == "running", 10, what=f"{process} running again")
+
+
+class Values(dict):
+    """Stands in for the bus of a process stepped by a test: what it wrote, and the inputs the test sets,
+    each as if just sent (the safe states have tests of their own: tests/test_safe_states.py)."""
+
+    def write(self, name, value, t_ns=None):
+        self[name] = value
+
+    def write_many(self, values, t_ns=None):
+        self.update(values)
+
+    def value(self, name, default=None):
+        return self.get(name, default)
+
+    def read(self, name):
+        return Sample(self[name], time.time_ns(), 1, 0, time.monotonic_ns()) if name in self else None
 
 
 def peer(endpoint: str) -> dict:
@@ -100,11 +145,11 @@ def write_hosts(path: Path, processes: str, session: str = "test", port: int | N
 class Up:
     """`dsim up` running as a child process, its output collected."""
 
-    def __init__(self, hosts: Path) -> None:
+    def __init__(self, hosts: Path, *args: str) -> None:
         self.hosts = hosts
         self.log = hosts.with_suffix(".log")
         self._out = open(self.log, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "dsim.cli", "up", str(hosts)], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-m", "dsim.cli", "up", str(hosts), *args], cwd=ROOT,
                                      stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
@@ -137,8 +182,8 @@ def up(tmp_path):
     """up(processes_yaml, session=...) -> a running `dsim up`; stopped afterwards."""
     running = []
 
-    def start(processes: str, session: str = "test", mode: str = "peer") -> Up:
-        u = Up(write_hosts(tmp_path / "hosts.yaml", processes, session, mode=mode))
+    def start(processes: str, session: str = "test", mode: str = "peer", args: tuple[str, ...] = ()) -> Up:
+        u = Up(write_hosts(tmp_path / "hosts.yaml", processes, session, mode=mode), *args)
         running.append(u)
         return u
 

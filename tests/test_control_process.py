@@ -21,8 +21,11 @@ def _bus(u, session, name, outputs, inputs):
 def _controller_alone(up, session: str) -> Bus:
     """The control process on its own, and a bus that plays the optimiser and vision to it."""
     u = up("control: {module: processes.control}\n", session=session)
-    return _bus(u, session, "fake", [Var("opt.z_ref", shape=(12,), unit="mm"), Var("vision.z", shape=(12,), unit="mm"),
-                                     Var("vision.valid", "bool", shape=(12,))], ["control.*"])
+    bus = _bus(u, session, "fake", [Var("opt.z_ref", shape=(12,), unit="mm"), Var("vision.z", shape=(12,), unit="mm"),
+                                    Var("vision.valid", "bool", shape=(12,)), Var("servos.safe", "str")], ["control.*"])
+    bus.write("servos.safe", "")  # servos that follow
+    bus.end_step()
+    return bus
 
 
 def test_refuses_out_of_limit_references_and_holds_on_stale_vision(up):
@@ -45,11 +48,34 @@ def test_refuses_out_of_limit_references_and_holds_on_stale_vision(up):
         theta = bus.value("control.theta_cmd")
         assert np.all(np.abs(theta) <= 25.0)
         # vision stops: within stale_s the controller holds its last command and says why
-        wait_for(lambda: "old" in bus.value("control.status"), 10, what="holding on stale vision")
+        wait_for(lambda: "vision.z silent" in bus.value("control.status"), 10, what="holding on stale vision")
         held = bus.read("control.theta_cmd").seq
         steps0 = json.loads(wait_for(lambda: bus.value("control.health"), 10, what="the health"))["steps"]
         wait_for(lambda: json.loads(bus.value("control.health"))["steps"] > steps0 + 20, 10, what="20 more ticks")
-        assert bus.read("control.theta_cmd").seq == held and "old" in bus.value("control.status")
+        assert bus.read("control.theta_cmd").seq == held and "vision.z silent" in bus.value("control.status")
+        assert bus.read("control.theta_cmd").silence < 0.1  # held, and still confirmed: the servos keep following
+    finally:
+        bus.close()
+
+
+def test_holds_while_the_servos_are_in_their_safe_state(up):
+    bus = _controller_alone(up, "ctlsafe")
+    try:
+        def feed(status: str) -> bool:
+            bus.write_many({"vision.z": np.zeros(12), "vision.valid": np.ones(12, bool)})
+            bus.end_step()
+            return (bus.value("control.status") or "").startswith(status)
+        bus.write("opt.z_ref", np.full(12, 3.0))
+        wait_for(lambda: feed("tracking"), 30, what="tracking")
+        bus.write("servos.safe", "e-stop pressed")
+        wait_for(lambda: feed("holding: servos in their safe state (e-stop pressed)"), 10, what="holding")
+        held = bus.read("control.theta_cmd").seq
+        steps0 = json.loads(wait_for(lambda: bus.value("control.health"), 10, what="the health"))["steps"]
+        wait_for(lambda: feed("holding") and json.loads(bus.value("control.health"))["steps"] > steps0 + 20, 10,
+                 what="20 more ticks")
+        assert bus.read("control.theta_cmd").seq == held  # no integration against servos that do not move
+        bus.write("servos.safe", "")
+        wait_for(lambda: feed("tracking"), 10, what="tracking again")
     finally:
         bus.close()
 

@@ -11,7 +11,7 @@ import numpy as np
 from dsim.bus import Bus
 from dsim.config import load
 from dsim.spec import Var
-from tests.conftest import peer, wait_for
+from tests.conftest import confirmed, peer, wait_for
 from tests.emulators.dynamixel import DynamixelBus
 
 IDS = list(range(21, 33))
@@ -31,21 +31,24 @@ def test_real_servo_driver_in_a_launched_host_commands_faults_and_recovers(up):
                   outputs=[Var("control.theta_cmd", shape=(12,), unit="deg")]).open()
         try:
             health = lambda: json.loads(bus.value("servos.health", "{}"))  # noqa: E731
-            wait_for(lambda: health().get("state") == "running" and bus.read("servos.theta") is not None, 30,
-                     what="the servos process running on the emulated bus\n" + u.output())
+            wait_for(lambda: health().get("state") == "safe" and health()["last_error"] == "no control.theta_cmd yet"
+                     and bus.read("servos.theta") is not None, 30,
+                     what="the servos process holding on the emulated bus\n" + u.output())
             cmd = np.r_[np.linspace(-20, 20, 11), 60.0]  # the last far past the ±25° limit
             bus.write("control.theta_cmd", cmd)
-            bus.end_step()
-            wait_for(lambda: np.allclose(bus.value("servos.theta"), np.r_[cmd[:11], 25.0], atol=0.1), 10,
+            wait_for(lambda: confirmed(bus, "control.theta_cmd")
+                     and np.allclose(bus.value("servos.theta"), np.r_[cmd[:11], 25.0], atol=0.1), 10,
                      what="servos.theta at the command, the last held to 25°")
             assert servos.position(IDS[-1]) == 2048 + round(25 * 4096 / 360)  # the limit held at the device
             servos.silent = {IDS[6]}
-            wait_for(lambda: health().get("state") == "fault", 10, what="the fault state")
+            wait_for(lambda: confirmed(bus, "control.theta_cmd") and health().get("state") == "fault", 10,
+                     what="the fault state")
             assert f"servo {IDS[6]} did not answer" in health()["last_error"]
             ls = u.dsim("ls")
             assert ls.returncode == 0 and "fault" in ls.stdout and f"servo {IDS[6]}" in ls.stdout
             servos.silent = set()
-            wait_for(lambda: health().get("state") == "running", 10, what="recovery when the servo answers again")
+            wait_for(lambda: confirmed(bus, "control.theta_cmd") and health().get("state") == "running", 10,
+                     what="recovery when the servo answers again")
             assert "truth.z" not in bus.names()  # only the sim driver knows the ground truth
         finally:
             bus.close()
@@ -95,7 +98,10 @@ def test_a_mixed_host_of_real_drivers_on_emulators_and_simulated_rest_runs(up):
         try:
             def healthy() -> bool:
                 hs = [json.loads(bus.value(f"{n}.health", "{}")) for n in names]
-                return all(h.get("state") == "running" and h.get("steps", 0) > 20 for h in hs)
+                # nothing commands the table here: it holds in its safe state, and says why
+                return (all(h.get("state") == ("safe" if n == "turntable" else "running") and h.get("steps", 0) > 20
+                            for n, h in zip(names, hs)) and hs[names.index("turntable")]["last_error"]
+                        == "no opt.psi_ref yet")
 
             wait_for(healthy, 30, interval=0.1, what="every process running and stepping\n" + u.output())
             assert bus.value("table.psi") == 1.0 and bus.value("tunnel.V") > 10  # the drive's encoder, the twin

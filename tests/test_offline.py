@@ -112,13 +112,13 @@ def test_plant_data_is_compared_with_the_true_optimum(tmp_path, capsys):
 
 def test_a_recording_gives_its_opt_sample_stream(make_bus, tmp_path, capsys):
     x, y = synthetic(24)
-    samples = np.column_stack([x, y])
-    opt = make_bus("opt", outputs=[Var("opt.sample", shape=(8,), kind="stream")])
+    samples = np.column_stack([np.arange(len(x)), x, y])  # [i, alpha, u, CL, CD], as the optimiser sends them
+    opt = make_bus("opt", outputs=[Var("opt.sample", shape=(9,), kind="stream")])
     opt.write("opt.sample", samples[0])
     opt.end_step()
     obs = observer(make_bus, ("opt.*",), ["opt.sample"])
     rec = Recorder(obs, tmp_path / "run.mcap")
-    for s in samples[1:]:
+    for s in [*samples[1:], samples[-1]]:  # the last one twice: a resumed run sends its samples again
         opt.write("opt.sample", s)
         opt.end_step()
     wait_for(lambda: np.array_equal(obs.read("opt.sample").value, samples[-1]), 5, what="the last sample")
@@ -127,7 +127,7 @@ def test_a_recording_gives_its_opt_sample_stream(make_bus, tmp_path, capsys):
     src = read_recording(tmp_path / "run.mcap")
     n = len(src.x)
     assert n in (24, 23)  # the sample from before the recording may be in it
-    assert np.array_equal(np.column_stack([src.x, src.y]), samples[-n:])
+    assert np.array_equal(np.column_stack([src.x, src.y]), samples[-n:, 1:])
     assert src.domain == DOMAIN and src.V is None and src.counts == {"opt.sample": n}
     assert predict_offline([str(tmp_path / "run.mcap"), "--CLt", "0.5", "--sizes", *map(str, SIZES), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["optima"][0]["feasible"]

@@ -11,7 +11,7 @@ import pytest
 from dsim import Bus, Var
 from dsim.cli import metas
 from dsim.config import load
-from tests.conftest import Up, peer, wait_for, write_hosts
+from tests.conftest import Up, commanding, peer, wait_for, write_hosts
 
 TWINS = """\
     tunnel: {module: processes.tunnel}
@@ -43,7 +43,8 @@ def rig(tmp_path_factory):
               outputs=[Var("opt.psi_ref", unit="deg"), Var("control.theta_cmd", shape=(12,), unit="deg")]).open()
     try:
         wait_for(lambda: all(bus.read(n) is not None for n in ICD), 60, interval=0.1, what="every twin's output")
-        yield u, bus
+        with commanding(bus, "opt.psi_ref", "control.theta_cmd"):  # as the optimiser's and controller's runtimes
+            yield u, bus
     finally:
         bus.close()
         u.stop()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import re
 from contextlib import contextmanager
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ from dsim.config import load
 from processes.servos import PROCESS as Servos
 from processes.servos.actuator import ActuatorArray, coupling_matrix, displacement, play
 from processes.servos.sim import Device
-from tests.conftest import peer, wait_for
+from tests.conftest import Values, confirmed, peer, wait_for
 
 P = Servos.params
 DT = 1 / Servos.rate
@@ -122,19 +121,17 @@ def test_bad_parameters_are_named(key, value, words):
 
 
 def test_a_malformed_command_is_refused_and_reported():
-    written, inputs = {}, {"control.theta_cmd": np.zeros(6)}
-    bus = SimpleNamespace(write=lambda name, value, t_ns=None: written.update({name: value}),
-                          value=lambda name, default=None: inputs.get(name, default))
+    bus = Values({"control.theta_cmd": np.zeros(6)})
     proc = Servos("servos", bus, params={"theta0_deg": [5.0] * 12})
     proc.setup()
     proc.step()
     assert "theta_cmd has shape (6,), expected (12,)" in proc.last_error
-    assert np.all(written["servos.theta"] == 5.0) and written["truth.z"].shape == (12,)
+    assert np.all(bus["servos.theta"] == 5.0) and bus["truth.z"].shape == (12,)
 
 
 def test_truth_is_declared_for_the_sim_driver_only():
     Servos.check_truth()
-    assert [v.name for v in Servos.variables("servos", P, "sim")] == ["servos.theta", "truth.z", "servos.health"]
+    assert [v.name for v in Servos.variables("servos", P, "sim")] == ["servos.theta", "servos.safe", "truth.z", "servos.health"]
 
 
 @contextmanager
@@ -156,8 +153,8 @@ def test_the_process_follows_theta_cmd_on_the_bus(up):
         cmd = np.array([10.0] * 6 + [-10.0] * 6)
         bus.write("control.theta_cmd", cmd)
         bus.end_step()
-        theta = wait_for(lambda: (s := bus.read("servos.theta")) is not None and np.allclose(s.value, cmd, atol=1e-3)
-                         and s, 10, what="servos.theta at the command").value
+        theta = wait_for(lambda: confirmed(bus, "control.theta_cmd") and (s := bus.read("servos.theta")) is not None
+                         and np.allclose(s.value, cmd, atol=1e-3) and s, 10, what="servos.theta at the command").value
         z = bus.read("truth.z").value
         assert theta.shape == z.shape == (12,)
         phi = cmd - np.sign(cmd) * P["backlash_deg"] / 2  # moved away from 0: the linkage trails by half the play

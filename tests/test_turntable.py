@@ -12,25 +12,12 @@ from dsim import Var
 from processes.turntable import PROCESS as Turntable
 from processes.turntable.pid import PID
 from processes.turntable.table import Reference, quantise
-from tests.conftest import wait_for
+from tests.conftest import Values, confirmed, wait_for
 from tests.test_servos import alone_on_the_bus
 
 P = Turntable.params
 DT = 1 / Turntable.rate
 COUNT = P["encoder_count_deg"]
-
-
-class Values(dict):
-    """Stands in for the bus: what the process wrote, and the inputs a test sets."""
-
-    def write(self, name, value, t_ns=None):
-        self[name] = value
-
-    def write_many(self, values, t_ns=None):
-        self.update(values)
-
-    def value(self, name, default=None):
-        return self.get(name, default)
 
 
 def table(**params) -> tuple[Turntable, Values]:
@@ -150,7 +137,7 @@ def test_bad_parameters_are_named(key, value, words):
 def test_truth_is_declared_for_the_sim_driver_only():
     Turntable.check_truth()
     names = [v.name for v in Turntable.variables("turntable", P, "sim")]
-    assert names == ["table.psi", "table.rate", "table.cmd", "table.target", "table.settled", "truth.alpha",
+    assert names == ["table.psi", "table.rate", "table.cmd", "table.target", "table.settled", "table.safe", "truth.alpha",
                      "turntable.health"]
 
 
@@ -159,8 +146,8 @@ def test_the_process_follows_psi_ref_on_the_bus(up):
         bus.write("opt.psi_ref", 3.0)
         bus.end_step()
         # a 3° ramp at 10°/s and the settling: well under a second on the table's clock
-        wait_for(lambda: (s := bus.read("table.psi")) is not None and abs(s.value - 3.0) <= 1.01 * COUNT,
-                 10, what="table.psi at the reference")
+        wait_for(lambda: confirmed(bus, "opt.psi_ref") and (s := bus.read("table.psi")) is not None
+                 and abs(s.value - 3.0) <= 1.01 * COUNT, 10, what="table.psi at the reference")
         alpha = wait_for(lambda: bus.read("truth.alpha"), 5, what="truth.alpha").value
         assert alpha == pytest.approx(3.0 + P["eps_true_deg"], abs=2 * COUNT)
         assert abs(bus.read("table.cmd").value) < 0.2 and abs(bus.read("table.rate").value) < 1.0

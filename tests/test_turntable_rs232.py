@@ -14,7 +14,7 @@ from dsim.spec import Var
 from processes.turntable import PROCESS as Turntable
 from processes.turntable.ascii_protocol import AsciiTable, ProtocolError
 from processes.turntable.rs232 import Device, TableError
-from tests.conftest import fault_and_recovery, peer, wait_for
+from tests.conftest import confirmed, fault_and_recovery, peer, wait_for
 from tests.emulators.turntable import TableDrive
 
 
@@ -107,12 +107,11 @@ def test_the_turntable_process_on_the_rs232_driver_in_a_launched_host(up):
         try:
             wait_for(lambda: bus.read("table.psi") is not None, 30, what="table.psi\n" + u.output())
             bus.write("opt.psi_ref", 4.0)
-            bus.end_step()
-            wait_for(lambda: bus.value("table.settled") and abs(bus.value("table.psi") - 4.0) < 0.05, 15,
-                     what="the table settled at 4°")
+            wait_for(lambda: confirmed(bus, "opt.psi_ref") and bus.value("table.settled")
+                     and abs(bus.value("table.psi") - 4.0) < 0.05, 15, what="the table settled at 4°")
             assert bus.read("table.cmd") is None  # a positioning drive: no motor command
             fault_and_recovery(bus, "turntable", lambda: setattr(drive, "silent", True),
-                               lambda: setattr(drive, "silent", False), "did not answer")
+                               lambda: setattr(drive, "silent", False), "did not answer", ("opt.psi_ref",))
         finally:
             bus.close()
 

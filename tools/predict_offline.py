@@ -6,8 +6,8 @@
 The online training is replayed off-line (processes/optimiser/offline.py): the samples are fed one by one
 to the replay buffer and the onboard model as the trainer does, 25% kept for validation, and the
 optimiser's search runs on the trained model for each CLt. SOURCE is
-- an MCAP recording (`dsim record`): the messages of its `opt.sample` channel, [alpha, u1..u5, CL, CD]
-  each, in order: exactly what the trainer was sent (the domain: the default one);
+- an MCAP recording (`dsim record`): the messages of its `opt.sample` channel, [i, alpha, u1..u5, CL, CD]
+  each, in order, each id i once: exactly what the trainer learnt (the domain: the default one);
 - or a run directory of the optimiser (runs/<id>/): the wandering and optimisation samples of its
   samples.jsonl (alpha, u_cmd, CL, CD), after the baseline points of its baseline.json that lie inside
   the domain. The baseline lines of samples.jsonl were reduced before the misalignment was known
@@ -76,6 +76,8 @@ def read_recording(path: Path) -> Source:
     if not rows:
         raise ValueError(f"{path}: no {SAMPLE_CHANNEL} messages")
     v = np.array(rows, float)
+    _, first = np.unique(v[:, 0], return_index=True)  # each id once: a resumed run teaches its samples again
+    v = v[np.sort(first), 1:]
     domain = Domain(q=v.shape[1] - 3)
     V, rho = (float(np.mean(a)) if a else None for a in flow.values())
     return Source(v[:, :-2], v[:, -2:], domain, {SAMPLE_CHANNEL: len(v)}, V, rho)

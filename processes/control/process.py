@@ -4,8 +4,10 @@ The controller (shape.py: adaptive, feedforward or PID, chosen by `mode`) turns 
 and the measured one into servo commands. Guards around it:
 - a z_ref with any |z_i| over `z_max_mm` (the optimiser's TE limit) is refused, said in `control.status`
   and the health's last error, and never reaches the servos: the last accepted reference stays;
-- when `vision.z` is older than `stale_s` or no station is valid, the command is held and the status
-  says so; stations that are invalid this frame are held by the controller itself;
+- when `vision.z` has not arrived for `stale_s`, no station is valid, or the servos are in their safe state
+  (`servos.safe`: they would not follow, and the adaptation would learn from a wing that does not move),
+  the command is held (and still confirmed, `commands`) and the status says so; stations that are
+  invalid this frame are held by the controller itself;
 - whatever the controller computes, the command is clamped to ±`theta_max_deg`;
 - `control.settled` says when the shape has reached the reference (each station within `settle_mm`,
   or its servo at the limit) and stayed there `settle_hold_s`, or has been tracked `settle_max_s`
@@ -29,12 +31,13 @@ MODES = ("adaptive", "pid", "feedforward")
 class Control(Process):
     rate = 60.0  # paper §IV-A: the control sampling interval is 16.67 ms
     drivers = ("sim",)  # the controller is software: the same with a real rig
-    inputs = ("opt.z_ref", "vision.z", "vision.valid")
+    inputs = ("opt.z_ref", "vision.z", "vision.valid", "servos.safe")
+    commands = ("control.theta_cmd",)
     params = {
         "mode": "adaptive",
         "z_max_mm": 10.0,  # the TE limit (paper §V-C)
         "theta_max_deg": 25.0,  # the servo limit (paper §V-A)
-        "stale_s": 0.1,  # vision older than this: hold the command
+        "stale_s": 0.1,  # vision silent this long: hold the command
         # control.settled: every station within settle_mm of the reference (or its servo at the limit,
         # where it can do no more) for settle_hold_s, or settle_max_s of live tracking (a shape the coupled
         # skin cannot take exactly: as close as it gets): what the experiment waits for before it averages
@@ -106,9 +109,11 @@ class Control(Process):
         self._take_reference()
         z = self.read("vision.z")
         valid = self.value("vision.valid")
-        if z is None or valid is None or z.age > self.p["stale_s"] or not np.any(valid):
-            why = "no vision yet" if z is None else (
-                f"vision.z is {z.age * 1e3:.0f} ms old" if z.age > self.p["stale_s"] else "no station valid")
+        servos = self.value("servos.safe")
+        why = (self.silent("vision.z", self.p["stale_s"])
+               or ("no vision.valid yet" if valid is None else "" if np.any(valid) else "no station valid")
+               or ("no servos.safe yet" if servos is None else servos and f"servos in their safe state ({servos})"))
+        if why:
             self._status(f"holding: {why}")
             self._settled(None)
             return  # the last command stays with the servos

@@ -13,8 +13,14 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
 samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
 before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
-zeros.jsonl, baseline.json, misalignment.json, training.jsonl, model.npz, run.json) and, at the end,
-its report (report.py). The optimiser never reads truth.*.
+zeros.jsonl, baseline.json, misalignment.json, wandering-<k>.json, training.jsonl, model.npz, run.json)
+and, at the end, its report (report.py). The optimiser never reads truth.*.
+
+Crashes lose nothing (issue 8): every record is journalled (journal.py) as it is made, and an optimiser
+that `dsim up` restarts resumes the unfinished run of its launch at the sample it was taking. The
+trainer gets every recorded sample again (it keeps each sample id once), a zero cut short is taken
+again with the wind set point it saved, and an average during which the rig was disturbed (a safe
+state, the table or the shape unsettled, a pause in balance.F: a process restarting) is taken again.
 """
 
 from __future__ import annotations
@@ -29,10 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from dsim import Process, Var
+from dsim.spec import NoAnswer
 from processes.trainer.blob import unpack_model
 from processes.trainer.rbf import OnboardModel
 from processes.wing.geometry import CHORD_M, N_ACTUATORS, SPAN_M
 
+from . import journal
 from .domain import Domain
 from .matrix import Matrix, Phase, load_matrix
 from .misalignment import estimate_misalignment
@@ -43,14 +51,26 @@ from .wander import wander
 
 V_OFF = 0.2  # m/s: the wind counts as off (a wind-off zero) below this
 V_BACK = 0.01  # the wind is back on within this fraction of its set point
-SAMPLE_FIELDS = ("alpha", "u1", "u2", "u3", "u4", "u5", "CL", "CD")
+SAMPLE_FIELDS = ("i", "alpha", "u1", "u2", "u3", "u4", "u5", "CL", "CD")  # i: the record's id
+BALANCE_GAP_S = 0.05  # balance.F silent this long within an average: the average is taken again
+RETRIES = 5  # disturbed averages of one sample before the optimiser gives up
+# what must not be written while a sample is averaged, nor its owner restart (a new incarnation): the
+# actuators' safe states, the controller's status, the wind's set point. Each is written only when it changes.
+WATCH_SAMPLE = ("servos.safe", "table.safe", "control.status", "tunnel.V_set")
+WATCH_ZERO = ("tunnel.V_set",)
+
+
+class Disturbed(Exception):
+    """The rig changed during an average (the message says how): the average is taken again."""
 
 
 class Optimiser(Process):
     rate = None
+    commands = ("opt.psi_ref", "opt.z_ref")  # confirmed while the experiment runs: silent, the table stops
     inputs = ("balance.F", "table.psi", "table.target", "table.settled", "tunnel.V", "tunnel.rho", "tunnel.V_set",
               "vision.z",
-              "control.z_ref", "control.settled", "control.status", "trainer.model", "trainer.figures")
+              "control.z_ref", "control.settled", "control.status", "trainer.model", "trainer.figures",
+              "servos.safe", "table.safe")
     params = {
         "matrix": "matrices/quick.yaml",  # the test matrix (relative paths: from the working directory)
         "runs_dir": "runs",  # runs/<id>/ gets the record and the report
@@ -73,7 +93,7 @@ class Optimiser(Process):
         Var("opt.CLt", nonfinite=True, description="target lift coefficient (NaN outside optimisation)"),
         Var("opt.eps", unit="deg", description="turntable misalignment estimate (Algorithm 2)"),
         Var("opt.sample", shape=(len(SAMPLE_FIELDS),), kind="stream",
-            description="a measured sample for the trainer: " + ", ".join(SAMPLE_FIELDS)),
+            description="a measured sample for the trainer: " + ", ".join(SAMPLE_FIELDS) + " (i: its id)"),
         Var("opt.prediction", shape=(2,), nonfinite=True, description="the model's CL, CD at the commanded point"),
         Var("opt.progress", "str", description="JSON: phase, sample i of n, ETA, last CL and CD"),
         Var("opt.run_dir", "str", description="the run's directory: its record, report and recording"),
@@ -93,47 +113,101 @@ class Optimiser(Process):
         self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]), 5, float(p["z_max_mm"]))
         self.eps = 0.0
         self.count = 0  # samples measured
-        self.sent = 0  # samples given to the trainer
+        self.taught: set[int] = set()  # ids of the samples given to the trainer
         self.samples: list[dict] = []
         self.drift = ZeroDrift(3)  # the balance's zero from wind-off zeros (matrix `zero`; none: no correction)
         self.since_zero = 0 if self.matrix.zero is None else self.matrix.zero.every  # the first is due at once
+        self.V_on: float | None = None  # the wind's set point, kept while a zero has it off
+        self.phase_no = 0
         self.model: OnboardModel | None = None
-        self._model_seq = self._rmse_seq = None
+        self._model_key = self._figures_key = None
         self._trained_on = -1
         self.t0 = time.monotonic()
-        run_id = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
-        self.dir = Path(p["runs_dir"]) / run_id
-        self.dir.mkdir(parents=True, exist_ok=False)
-        self._dump("run.json", {"id": run_id, "started": datetime.now(timezone.utc).isoformat(),
-                                "matrix": self.matrix.source, "session": self.bus.session_name,
-                                "domain": {"alpha": list(self.domain.alpha), "u": list(self.domain.u),
-                                           "q": self.domain.q, "z_max": self.domain.z_max},
-                                "area_m2": p["area_m2"]})
+        self.dir = self._resumable()
+        if self.dir is not None:
+            self._restore()
+        else:
+            run_id = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S") + f"-{os.getpid()}"
+            self.dir = Path(p["runs_dir"]) / run_id
+            self.dir.mkdir(parents=True, exist_ok=False)
+            journal.dump(self.dir / "run.json", {
+                "id": run_id, "started": datetime.now(timezone.utc).isoformat(), "matrix": self.matrix.source,
+                "session": self.bus.session_name, "launch": os.environ.get("DSIM_LAUNCH"),
+                "domain": {"alpha": list(self.domain.alpha), "u": list(self.domain.u), "q": self.domain.q,
+                           "z_max": self.domain.z_max},
+                "area_m2": p["area_m2"]})
+            self.say(f"run {run_id}: {self.matrix.name}, {self.matrix.samples} samples, record in {self.dir}")
+        self.count0 = self.count  # for the ETA: the samples measured by this incarnation
         self.write("opt.run_dir", str(self.dir))
-        self.write("opt.eps", 0.0)
+        self.write("opt.eps", self.eps)
         self.write("opt.CLt", math.nan)
-        self.say(f"run {run_id}: {self.matrix.name}, {self.matrix.samples} samples, record in {self.dir}")
+
+    # --- resuming after a crash
+    def _resumable(self) -> Path | None:
+        """The unfinished run of this launch that a crashed optimiser left, when `dsim up` restarted us."""
+        launch = os.environ.get("DSIM_LAUNCH")
+        runs = Path(self.p["runs_dir"])
+        if not (launch and int(os.environ.get("DSIM_RESTART", "0")) > 0 and runs.is_dir()):
+            return None
+        for d in sorted(runs.iterdir(), reverse=True):
+            run = journal.load(d / "run.json") if d.is_dir() else None
+            if run and run.get("launch") == launch and "finished" not in run and run["matrix"] == self.matrix.source:
+                return d
+        return None
+
+    def _restore(self) -> None:
+        """Take up the run in self.dir: its samples, zeros, eps and the wind's set point."""
+        self.samples = journal.read(self.dir / "samples.jsonl")
+        self.count = len(self.samples)
+        zeros = journal.read(self.dir / "zeros.jsonl")
+        for z in zeros:
+            self.drift.add(z["t"], np.array(z["F"]))
+        wind = journal.load(self.dir / "wind.json") or {}
+        cut = wind.get("zero", 0) > len(zeros)  # a zero begun and not recorded: the wind may still be off
+        self.V_on = wind["V_on"] if cut else None
+        if self.matrix.zero is not None:  # a zero cut short is taken again before the next sample
+            self.since_zero = self.matrix.zero.every if cut or not zeros else self.count - zeros[-1]["before_sample"]
+        mis = journal.load(self.dir / "misalignment.json")
+        self.eps = mis["eps"] if mis else 0.0
+        self.say(f"resuming run {self.dir.name} at sample {self.count}/{self.matrix.samples} "
+                 f"({len(zeros)} zeros, eps {self.eps:+.3f} deg)")
+
+    def _reteach(self) -> None:
+        """Give the trainer every sample it should have, in the order it first had them; it keeps each id once."""
+        if (self.dir / "misalignment.json").is_file():
+            self._teach_baseline()
+        for r in self.samples:
+            if r["phase"] != "baseline":
+                self._teach(r["i"], np.r_[r["alpha"], r["u_cmd"]], r["CL"], r["CD"])
+
+    def _done_in(self, k: int) -> int:
+        """Samples of phase k recorded so far."""
+        return sum(r.get("phase_no") == k for r in self.samples)
 
     # --- the experiment
     def run(self):
-        for phase in self.matrix.phases:
+        self._reteach()
+        for k, phase in enumerate(self.matrix.phases):
             if not self.running:
                 return
+            self.phase_no, done = k, self._done_in(k)
+            if done >= phase.measures and (phase.kind != "misalignment" or (self.dir / "misalignment.json").is_file()):
+                continue  # done before a restart
             self.write("opt.phase", phase.kind)
             self.write("opt.CLt", phase.CLt if phase.CLt is not None else math.nan)
-            getattr(self, f"_{phase.kind}")(phase)
+            getattr(self, f"_{phase.kind}")(phase, done)
         if not self.running:
             return
         self.write("opt.phase", "done")
         self.bus.end_step()
         self._finish()
 
-    def _baseline(self, phase: Phase) -> None:
-        for psi in phase.psi:
+    def _baseline(self, phase: Phase, done: int) -> None:
+        for psi in phase.psi[done:]:
             if not self._sample(phase, psi, np.zeros(5), alpha_cmd=None):
                 return
 
-    def _misalignment(self, phase: Phase) -> None:
+    def _misalignment(self, phase: Phase, done: int) -> None:
         jig = [s for s in self.samples if s["phase"] == "baseline"]
         F = np.array([s["F"] for s in jig])
         q = np.array([s["q"] for s in jig])
@@ -141,32 +215,40 @@ class Optimiser(Process):
                                     phase.alpha0_theory)
         self.eps = float(est.eps)
         self.write("opt.eps", self.eps)
-        self._dump("misalignment.json", {"eps": self.eps, "iterations": est.iterations, "alpha0": est.alpha0,
-                                         "slope": est.slope, "residual": est.residual,
-                                         "alpha0_theory": phase.alpha0_theory})
+        self._teach_baseline()
+        # the phase's mark of completion: written last, so that a crash before it repeats the phase
+        journal.dump(self.dir / "misalignment.json", {
+            "eps": self.eps, "iterations": est.iterations, "alpha0": est.alpha0, "slope": est.slope,
+            "residual": est.residual, "alpha0_theory": phase.alpha0_theory})
+        self.say(f"misalignment: eps = {self.eps:+.3f} deg ({est.iterations} iterations, "
+                 f"zero-lift alpha {est.alpha0:+.3f} deg)")
+
+    def _teach_baseline(self) -> None:
+        """The sweep reduced again with eps (baseline.json); the samples inside the domain go to the trainer."""
         points = []
-        for s in jig:  # reduced again with the estimate; the ones inside the domain are training data
+        for s in (s for s in self.samples if s["phase"] == "baseline"):
             alpha = s["psi"] + self.eps
             CL, CD = coefficients(s["F"][0], s["F"][1], alpha, s["q"], self.p["area_m2"])
             points.append({"psi": s["psi"], "alpha": alpha, "CL": float(CL), "CD": float(CD)})
             if self.domain.alpha[0] <= alpha <= self.domain.alpha[1]:
-                self._teach(np.r_[alpha, np.zeros(5)], CL, CD)
-        self._dump("baseline.json", {"eps": self.eps, "points": points})
-        self.say(f"misalignment: eps = {self.eps:+.3f} deg ({est.iterations} iterations, "
-                 f"zero-lift alpha {est.alpha0:+.3f} deg)")
+                self._teach(s["i"], np.r_[alpha, np.zeros(5)], CL, CD)
+        journal.dump(self.dir / "baseline.json", {"eps": self.eps, "points": points})
 
-    def _wandering(self, phase: Phase) -> None:
-        bounds = None if phase.bounds is None else (np.array([b[0] for b in phase.bounds]),
-                                                     np.array([b[1] for b in phase.bounds]))
-        here = np.r_[self.value("table.psi", 0.0) + self.eps, np.zeros(5)]
-        X = wander(self.domain, phase.samples, phase.seed, bounds=bounds, fraction=phase.fraction,
-                   start=np.clip(here, self.domain.lo, self.domain.hi))
-        for x in X:
+    def _wandering(self, phase: Phase, done: int) -> None:
+        path = self.dir / f"wandering-{self.phase_no}.json"
+        if not path.is_file():  # the points are drawn once per run: a restart takes up the same list
+            bounds = None if phase.bounds is None else (np.array([b[0] for b in phase.bounds]),
+                                                         np.array([b[1] for b in phase.bounds]))
+            here = np.r_[self.value("table.psi", 0.0) + self.eps, np.zeros(5)]
+            X = wander(self.domain, phase.samples, phase.seed, bounds=bounds, fraction=phase.fraction,
+                       start=np.clip(here, self.domain.lo, self.domain.hi))
+            journal.dump(path, {"x": X.tolist()})
+        for x in np.array(journal.load(path)["x"])[done:]:
             if not self._sample(phase, x[0] - self.eps, x[1:], alpha_cmd=x[0]):
                 return
 
-    def _optimisation(self, phase: Phase) -> None:
-        for k in range(phase.samples):
+    def _optimisation(self, phase: Phase, done: int) -> None:
+        for k in range(done, phase.samples):
             model = self._newest_model()
             if model is None:
                 return
@@ -190,11 +272,9 @@ class Optimiser(Process):
         self.bus.write_many({"opt.psi_ref": float(psi_ref), "opt.z_ref": z_ref, "opt.u": u,
                              "opt.alpha": math.nan if alpha_cmd is None else float(alpha_cmd)})
         self.bus.end_step()
-        if not (self._until(lambda: self._table_at(psi_ref) and self._shape_at(z_ref),
-                            f"the table at {psi_ref:+.3f} deg and the shape taken")
-                and self.sleep(phase.settle_s)):
-            return False
-        m = self._average(phase.average_s)
+        m, averages = self._measure(lambda: self._table_at(psi_ref) and self._shape_at(z_ref) and self._rig_ok(),
+                                    f"sample {self.count}: the table at {psi_ref:+.3f} deg and the shape taken",
+                                    phase.settle_s, phase.average_s, WATCH_SAMPLE)
         if m is None:
             return False
         F_zero = self.drift.offset(m["t"])
@@ -203,9 +283,11 @@ class Optimiser(Process):
         alpha, q = psi + self.eps, float(dynamic_pressure(V, rho))
         CL, CD = (float(c) for c in coefficients(F[0], F[1], alpha, q, self.p["area_m2"]))
         a, qS = math.radians(alpha), q * self.p["area_m2"]
+        if not qS > 0:
+            raise RuntimeError(f"sample {self.count}: no wind (V = {V:.3f} m/s): is the tunnel running, its V_set on?")
         CL_se = math.hypot(math.sin(a) * F_se[0], math.cos(a) * F_se[1]) / qS  # linearised: F -> (L, D)
         CD_se = math.hypot(math.cos(a) * F_se[0], math.sin(a) * F_se[1]) / qS
-        record = {"i": self.count, "phase": phase.kind,
+        record = {"i": self.count, "phase": phase.kind, "phase_no": self.phase_no,
                   "phase_index": sum(s["phase"] == phase.kind for s in self.samples), "CLt": phase.CLt,
                   "psi_ref": float(psi_ref), "alpha_cmd": alpha_cmd, "u_cmd": u.tolist(), "z_ref": z_ref.tolist(),
                   "psi": psi, "eps": self.eps, "alpha": alpha, "F": F.tolist(), "F_se": F_se.tolist(),
@@ -213,31 +295,61 @@ class Optimiser(Process):
                   "rho": rho, "q": q, "CL": CL, "CD": CD, "CL_se": CL_se, "CD_se": CD_se,
                   "z_meas": m["z"],
                   "prediction": list(prediction) if prediction else None,
-                  "model_version": self._model_seq, "search_s": search_s, "t": time.time(),
-                  "duration_s": time.monotonic() - t_start}
+                  "model_version": self._model_key and self._model_key[1], "search_s": search_s,
+                  "t": time.time(), "duration_s": time.monotonic() - t_start, "averages": averages}
         self.samples.append(record)
-        with open(self.dir / "samples.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+        journal.append(self.dir / "samples.jsonl", record)  # recorded, then taught: a restart teaches it again
         self.count += 1
         self.since_zero += 1
         if phase.kind != "baseline":  # the sweep is taught once eps is known (misalignment)
-            self._teach(np.r_[alpha, u], CL, CD)
+            self._teach(record["i"], np.r_[alpha, u], CL, CD)
         self._progress(phase, record)
         return True
 
-    def _average(self, seconds: float) -> dict | None:
+    def _measure(self, ready, what: str, settle_s: float, average_s: float,
+                 watch: tuple[str, ...]) -> tuple[dict | None, int]:
+        """Wait until ready(), settle_s more, then `_average` over average_s; a disturbed average is taken again,
+        RETRIES times at most. Returns the average (None when stopping) and the number of averages taken."""
+        for attempt in range(1, RETRIES + 2):
+            if not self._until(ready, what):
+                return None, attempt
+            marks = self._marks(watch)  # from here on, through the settling and the average
+            try:
+                return (self._average(average_s, marks) if self.sleep(settle_s) else None), attempt
+            except Disturbed as exc:
+                self.say(f"{what}: {exc}; averaging again ({attempt}/{RETRIES})")
+        raise RuntimeError(f"{what}: the rig was disturbed in {RETRIES + 1} averages in a row")
+
+    def _rig_ok(self) -> bool:
+        """Neither actuator in its safe state, and the controller tracking."""
+        return (self.value("servos.safe", "") == "" and self.value("table.safe", "") == ""
+                and str(self.value("control.status", "tracking")).startswith("tracking"))
+
+    def _marks(self, names: tuple[str, ...]) -> dict[str, tuple[int, int] | None]:
+        """The (incarnation, seq) of each variable: a later difference is a write, or its owner restarted."""
+        return {n: (s.incarnation, s.seq) if (s := self.read(n)) is not None else None for n in names}
+
+    def _average(self, seconds: float, marks: dict[str, tuple[int, int] | None]) -> dict | None:
         """Average balance.F (with its standard error), vision.z, table.psi and the tunnel's V, rho over
-        `seconds`; t is the window's middle (time.time()). None when stopping."""
+        `seconds`; t is the window's middle (time.time()). None when stopping. Disturbed when a variable of
+        `marks` changes or balance.F pauses for BALANCE_GAP_S (the balance restarting, or a frame lost)."""
         forces, z_sum, n_z, psi_sum, V_sum, rho_sum, n = RunningMean(3), np.zeros(N_ACTUATORS), 0, 0.0, 0.0, 0.0, 0
         self.take("balance.F")  # what came before the window
-        t0 = time.time()
+        t0 = last = time.time_ns()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if not self.sleep(min(0.1, max(0.0, end - time.monotonic()))):
                 return None
-            block = [s.value for s in self.take("balance.F")]
-            if block:
-                forces.add(np.array(block))
+            samples = self.take("balance.F")
+            t = np.array([last] + [s.t_ns for s in samples] + ([time.time_ns()] if time.monotonic() >= end else []))
+            if np.max(np.diff(t), initial=0) > BALANCE_GAP_S * 1e9:
+                raise Disturbed(f"balance.F paused for {np.max(np.diff(t)) / 1e6:.0f} ms")
+            last = int(t[-1])
+            changed = [name for name, mark in self._marks(tuple(marks)).items() if mark != marks[name]]
+            if changed:
+                raise Disturbed(f"{', '.join(changed)} changed ({', '.join(repr(self.value(c)) for c in changed)})")
+            if samples:
+                forces.add(np.array([s.value for s in samples]))
             z = self.value("vision.z")
             if z is not None and np.all(np.isfinite(z)):
                 z_sum, n_z = z_sum + z, n_z + 1
@@ -245,7 +357,7 @@ class Optimiser(Process):
                                           rho_sum + self.value("tunnel.rho"), n + 1)
         if forces.n < 2:
             raise RuntimeError(f"no balance.F samples in {seconds} s: is the balance running?")
-        return {"F": forces.mean, "F_se": forces.stderr, "t": 0.5 * (t0 + time.time()), "psi": psi_sum / n,
+        return {"F": forces.mean, "F_se": forces.stderr, "t": 0.5 * (t0 * 1e-9 + time.time()), "psi": psi_sum / n,
                 "V": V_sum / n, "rho": rho_sum / n, "z": (z_sum / n_z).tolist() if n_z else None}
 
     def _zero(self) -> bool:
@@ -254,27 +366,38 @@ class Optimiser(Process):
         if not self._until(lambda: self.value("tunnel.V_set") is not None and self.value("tunnel.V") is not None,
                            "the tunnel (tunnel.V_set and tunnel.V)"):
             return False
-        V_on = float(self.value("tunnel.V_set"))
+        # the set point to come back to, kept with the run: a zero cut short by a crash is taken again with it
+        V_on = self.V_on if self.V_on is not None else float(self.value("tunnel.V_set"))
+        journal.dump(self.dir / "wind.json", {"V_on": V_on, "zero": len(self.drift.t) + 1})
         self.write("opt.phase", "zero")
         self.bus.end_step()
-        self.request_set("tunnel.V_set", 0.0)
-        if not (self._until(lambda: self.value("tunnel.V") <= V_OFF, f"the wind off (tunnel.V <= {V_OFF} m/s)")
-                and self.sleep(zero.settle_s)):
-            return False
-        m = self._average(zero.average_s)
-        self.request_set("tunnel.V_set", V_on)
-        if m is None or not (self._until(lambda: abs(self.value("tunnel.V") - V_on) <= V_BACK * V_on,
+
+        def wind(V: float) -> bool:  # set again if the tunnel restarts meanwhile (its V_set back at its default)
+            return self.value("tunnel.V_set") == V or self._set("tunnel.V_set", V)
+        m, _ = self._measure(lambda: wind(0.0) and self.value("tunnel.V") <= V_OFF,
+                             f"zero {len(self.drift.t) + 1}: the wind off (tunnel.V <= {V_OFF} m/s)",
+                             zero.settle_s, zero.average_s, WATCH_ZERO)
+        if m is None or not (self._until(lambda: wind(V_on) and abs(self.value("tunnel.V") - V_on) <= V_BACK * V_on,
                                          f"the wind back at {V_on:g} m/s") and self.sleep(zero.settle_s)):
             return False
         self.drift.add(m["t"], m["F"])
-        self.since_zero = 0
+        self.since_zero, self.V_on = 0, None
         record = {"zero": len(self.drift.t), "t": m["t"], "F": m["F"].tolist(), "F_se": m["F_se"].tolist(),
                   "V": m["V"], "before_sample": self.count}
-        with open(self.dir / "zeros.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+        journal.append(self.dir / "zeros.jsonl", record)
         self.say(f"wind-off zero {len(self.drift.t)}: F = [{', '.join(f'{v:+.3f}' for v in m['F'])}] "
                  f"± [{', '.join(f'{v:.3f}' for v in m['F_se'])}] (V {m['V']:.2f} m/s)")
         return True
+
+    def _set(self, name: str, value: float) -> bool:
+        """Ask the owner to set `name`; False (said, and tried again by the caller) when it does not answer:
+        a restarting tunnel, say. A refusal raises."""
+        try:
+            self.request_set(name, value)
+            return True
+        except NoAnswer as exc:
+            self.say(f"{exc}; asking again")
+            return False
 
     def _table_at(self, psi_ref: float) -> bool:
         target = self.value("table.target")
@@ -301,23 +424,24 @@ class Optimiser(Process):
         return False
 
     # --- the trainer
-    def _teach(self, x: np.ndarray, CL: float, CD: float) -> None:
-        self.write("opt.sample", np.r_[x, CL, CD])
+    def _teach(self, i: int, x: np.ndarray, CL: float, CD: float) -> None:
+        """Sample i (its record's id) to the trainer, which learns each id once."""
+        self.write("opt.sample", np.r_[i, x, CL, CD])
         self.bus.end_step()
-        self.sent += 1
+        self.taught.add(i)
 
     def _newest_model(self) -> OnboardModel | None:
         """The newest model that has learnt every sample sent so far (Algorithm 1: retrain, then search)."""
-        if not self._until(lambda: self._load_model() >= self.sent,
-                           f"a model trained on all {self.sent} samples (is the trainer running?)"):
+        n = len(self.taught)
+        if not self._until(lambda: self._load_model() >= n, f"a model trained on all {n} samples (is the trainer running?)"):
             return None
         return self.model
 
     def _load_model(self) -> int:
         """Take a new trainer.model blob if there is one; the samples the model in hand has learnt (-1: none)."""
         s = self.read("trainer.model")
-        if s is not None and s.seq != self._model_seq:
-            self._model_seq = s.seq
+        if s is not None and (s.incarnation, s.seq) != self._model_key:  # a restarted trainer counts from 1 again
+            self._model_key = (s.incarnation, s.seq)
             blob = unpack_model(s.value)
             if (blob.alpha, blob.u) != (self.domain.alpha, self.domain.u):
                 raise ValueError(f"trainer.model normalises over alpha {blob.alpha}, u {blob.u}, this optimiser "
@@ -328,20 +452,21 @@ class Optimiser(Process):
     def _note_training(self) -> None:
         """Keep the trainer's figures of each new model (training.jsonl)."""
         s = self.read("trainer.figures")
-        if s is None or s.seq == self._rmse_seq:
+        if s is None or (s.incarnation, s.seq) == self._figures_key:
             return
-        self._rmse_seq = s.seq
+        self._figures_key = (s.incarnation, s.seq)
         fig = json.loads(s.value)
-        with open(self.dir / "training.jsonl", "a") as f:
-            f.write(json.dumps({"version": s.seq, "trained_on": fig["trained_on"], "buffer_size": fig["samples"],
-                                "n_train": fig["train"], "n_val": fig["validation"], "rmse_train": fig["rmse_train"],
-                                "rmse_val": fig["rmse_val"], "seconds": fig["seconds"], "t": time.time()}) + "\n")
+        journal.append(self.dir / "training.jsonl", {
+            "version": s.seq, "trained_on": fig["trained_on"], "buffer_size": fig["samples"], "n_train": fig["train"],
+            "n_val": fig["validation"], "rmse_train": fig["rmse_train"], "rmse_val": fig["rmse_val"],
+            "seconds": fig["seconds"], "t": time.time()})
 
     # --- record and progress
     def _progress(self, phase: Phase, s: dict) -> None:
         done, total = self.count, self.matrix.samples
         elapsed = time.monotonic() - self.t0
-        eta = elapsed / done * (total - done) if done else math.nan
+        here = done - self.count0  # measured by this incarnation: the ETA's pace
+        eta = elapsed / here * (total - done) if here else math.nan
         info = {"phase": phase.kind, "i": done, "n": total, "eta_s": round(eta, 1), "CL": round(s["CL"], 4),
                 "CD": round(s["CD"], 5)}
         self.write("opt.iteration", done)
@@ -352,7 +477,7 @@ class Optimiser(Process):
                  f"alpha {s['alpha']:+6.2f}  CL {s['CL']:+.4f} ± {s['CL_se']:.4f}  CD {s['CD']:.5f}{pred}")
 
     def _finish(self) -> None:
-        if self.sent:  # the final model has learnt the last sample too
+        if self.taught:  # the final model has learnt the last sample too
             self._newest_model()
         self._note_training()
         s = self.read("trainer.model")
@@ -362,11 +487,10 @@ class Optimiser(Process):
         if self.p["report"]:
             from .report import write_report
             summary = write_report(self.dir)
+        run = journal.load(self.dir / "run.json")
+        journal.dump(self.dir / "run.json", {**run, "finished": datetime.now(timezone.utc).isoformat()})
         self.say(f"done in {time.monotonic() - self.t0:.0f} s: {self.dir}"
                  + (f" (report: {self.dir / 'report.md'})" if summary else ""))
-
-    def _dump(self, name: str, data: dict) -> None:
-        (self.dir / name).write_text(json.dumps(data, indent=1) + "\n")
 
     def say(self, text: str) -> None:
         print(f"optimiser: {text}", flush=True)

@@ -5,11 +5,17 @@ The device is picked by `driver` (a module of this package with a `Device(params
 ground truth `truth.z`), or `dynamixel`, the real servos on an RS-485 bus. A device error (a servo that
 does not answer, garbage, an error status) puts the process in the `fault` state with the message in
 its health, `servos.theta` is not written while it lasts, and every tick tries again.
+
+Safe state (`servos.safe` says why, '' when none): when `control.theta_cmd` has not been sent or
+confirmed for `cmd_timeout_s`, the servos have not answered for `feedback_timeout_s`, or the e-stop is
+pressed (or its process lost), the servos hold the position they last reported and ignore commands
+until every reason is gone.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 from dsim import Process, Var
 from processes.wing.geometry import N_ACTUATORS
@@ -22,8 +28,11 @@ from .dynamixel import check_params as check_dynamixel
 class Servos(Process):
     rate = 200.0  # resolves the 15 ms command delay in 5 ms ticks; the controller runs at 60 Hz
     drivers = ("sim", "dynamixel")
-    inputs = ("control.theta_cmd",)
+    inputs = ("control.theta_cmd", "estop.active")
     params = {
+        "cmd_timeout_s": 0.1,  # a command silent this long: hold position (safe state)
+        "feedback_timeout_s": 0.1,  # servos silent this long: say so, hold (what a servo does by itself)
+        "estop_required": False,  # true: hold until the e-stop process (processes/estop) is heard
         "delay_s": 0.015,  # paper §V-A: fixed 15 ms USB delay (an FTDI latency timer, DESIGN §5)
         "theta_max_deg": 25.0,  # paper §V-A: servo angles held to ±25°
         "slew_dps": 300.0,  # loaded speed of a high-performance RS-485 servo (~0.2 s/60°)
@@ -40,6 +49,8 @@ class Servos(Process):
     }
     outputs = (
         Var("servos.theta", shape=(N_ACTUATORS,), unit="deg", description="servo output angles as reported"),
+        Var("servos.safe", "str", description="why the servos hold position (safe state); '' when they follow "
+            "control.theta_cmd"),
     )
     sim_outputs = (
         Var("truth.z", shape=(N_ACTUATORS,), unit="mm",
@@ -48,11 +59,13 @@ class Servos(Process):
 
     @classmethod
     def check_params(cls, p):
+        if not isinstance(p["estop_required"], bool):
+            raise ValueError(f"estop_required = {p['estop_required']!r} must be true or false")
         check_dynamixel(p, N_ACTUATORS)
         for key in ("delay_s", "tau_s", "backlash_deg", "kappa", "kappa_skin"):
             if not p[key] >= 0:
                 raise ValueError(f"{key} = {p[key]} must be >= 0")
-        for key in ("slew_dps", "r_mm"):
+        for key in ("slew_dps", "r_mm", "cmd_timeout_s", "feedback_timeout_s"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
         if not 0 < p["theta_max_deg"] <= 90:
@@ -68,17 +81,30 @@ class Servos(Process):
 
     def setup(self):
         self.dev = self.driver_module(self.driver).Device(self.p, self.write)
-        self.write("servos.theta", self.dev.step(0.0))
+        self.theta = self.dev.step(0.0)
+        self.heard = time.monotonic()  # the servos' last answer
+        self.write("servos.theta", self.theta)
+        self.dev.command(self.theta)
+        self.safe = "starting"  # held until the first step's checks
+        self.write("servos.safe", self.safe)
 
     def step(self):
-        # one period of simulated time per tick, as the tunnel does: a skipped tick (an overrun,
-        # counted in the health) delays the twin by a period rather than making it jump
-        cmd = self.value("control.theta_cmd")
-        if cmd is not None:
+        p = self.p
+        quiet = time.monotonic() - self.heard
+        was = self.safe
+        why = self.guard("servos.safe", self.estop(p["cmd_timeout_s"], p["estop_required"]), self.silent("control.theta_cmd", p["cmd_timeout_s"]),
+                         f"no answer from the servos for over {p['feedback_timeout_s'] * 1e3:.0f} ms"
+                         if quiet > p["feedback_timeout_s"] else "")
+        if why and not was:
+            self.dev.command(self.theta)  # hold where they are
+        elif not why:
             try:
-                self.dev.command(cmd)
+                self.dev.command(self.value("control.theta_cmd"))
             except ValueError as exc:  # a malformed command from upstream: keep the last one, say why
                 self.last_error = str(exc)
+        # one period of simulated time per tick, as the tunnel does: a skipped tick (an overrun,
+        # counted in the health) delays the twin by a period rather than making it jump
         theta = self.from_device(lambda: self.dev.step(1.0 / self.rate_hz), ServoError)
         if theta is not None:
+            self.theta, self.heard = theta, time.monotonic()
             self.write("servos.theta", theta)

@@ -4,13 +4,22 @@ Each sample enters the replay buffer; from `min_samples` on, the two RBF network
 (25 epochs of Adagrad, mini-batch 32) on the buffer's training fold (a fixed 25 % is kept for
 validation). The model goes out as a versioned blob `trainer.model` (blob.py: the model, the samples it
 has learnt and the domain it normalises over).
+
+Each sample carries its id (the optimiser's record number): an id learnt already is skipped, so a sample
+sent again (an optimiser resuming after a crash, or the stream's history served to a restarted trainer)
+is learnt once. After each sample the trainer's whole state (buffer, networks, their optimiser and
+random states, the ids) is saved atomically to `<opt.run_dir>/trainer.pkl`; a restarted trainer takes
+it up there and publishes its model again.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import pickle
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,7 +32,7 @@ from .blob import pack_model
 
 class Trainer(Process):
     rate = None
-    inputs = ("opt.sample",)
+    inputs = ("opt.sample", "opt.run_dir")
     params = {
         "sizes": [500, 940],  # neurons of the CL and CD networks (paper §VI-B)
         "validation_fraction": 0.25,
@@ -64,30 +73,74 @@ class Trainer(Process):
     def setup(self):
         p = self.p
         self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]))
+        self.state_file: Path | None = None  # <opt.run_dir>/trainer.pkl
+        self._fresh()
+
+    def _fresh(self) -> None:
+        p = self.p
         self.core = Core(self.domain, tuple(p["sizes"]), p["seed"], p["validation_fraction"], p["min_samples"],
                          p["capacity"], trend=p["trend"], width=float(p["width"]))
-        self.seen = 0
+        self.ids: set[int] = set()  # the samples learnt
+
+    @property
+    def seen(self) -> int:
+        return len(self.ids)
 
     def step(self):
+        run_dir = self.value("opt.run_dir")  # written before the first sample: known when one arrives
+        if run_dir and (self.state_file is None or self.state_file.parent != Path(run_dir)):
+            self._open(Path(run_dir) / "trainer.pkl")
+        learnt = False
         for s in self.take("opt.sample"):
-            x, y = s.value[:self.domain.dim], s.value[self.domain.dim:]
+            i, x, y = int(s.value[0]), s.value[1:1 + self.domain.dim], s.value[1 + self.domain.dim:]
+            if i in self.ids:
+                continue  # learnt already: sent again after a restart
             try:
                 t = time.perf_counter()
                 figures = self.core.add(x, y)
             except ValueError as exc:  # a bad sample is refused, the model and buffer stay as they were
-                self.last_error = f"opt.sample #{s.seq} refused: {exc}"
+                self.last_error = f"opt.sample #{s.seq} (id {i}) refused: {exc}"
                 continue
-            self.seen += 1
+            self.ids.add(i)
+            learnt = True
             self.write("trainer.buffer_size", len(self.core.buffer))
-            if figures is None:
-                continue
-            seconds = time.perf_counter() - t
-            blob = pack_model(self.core.model, self.seen, self.domain.alpha, self.domain.u)
-            val = figures["rmse_val"] or [math.nan, math.nan]
-            self.bus.write_many({"trainer.model": blob, "trainer.trained_on": self.seen,
-                                 "trainer.rmse": np.r_[figures["rmse_train"], val], "trainer.train_s": seconds,
-                                 "trainer.figures": json.dumps({**figures, "trained_on": self.seen,
-                                                                "seconds": round(seconds, 4)})})
+            if figures is not None:
+                self._publish(figures, time.perf_counter() - t)
+        if learnt:
+            self._save()
+
+    def _publish(self, figures: dict, seconds: float) -> None:
+        blob = pack_model(self.core.model, self.seen, self.domain.alpha, self.domain.u)
+        val = figures["rmse_val"] or [math.nan, math.nan]
+        self.bus.write_many({"trainer.model": blob, "trainer.trained_on": self.seen,
+                             "trainer.rmse": np.r_[figures["rmse_train"], val], "trainer.train_s": seconds,
+                             "trainer.figures": json.dumps({**figures, "trained_on": self.seen,
+                                                            "seconds": round(seconds, 4)})})
+
+    def _open(self, path: Path) -> None:
+        """A new run: start afresh, or take up the state a crashed trainer saved for it."""
+        self.state_file = path
+        self._fresh()
+        if not path.is_file():
+            return
+        with open(path, "rb") as f:  # our own file, in the run's directory
+            saved = pickle.load(f)
+        self.core, self.ids, figures = saved["core"], saved["ids"], saved["figures"]
+        print(f"trainer: took up {path}: {self.seen} samples learnt", flush=True)
+        self.write("trainer.buffer_size", len(self.core.buffer))
+        if figures is not None:
+            self._publish(figures, 0.0)
+
+    def _save(self) -> None:
+        if self.state_file is None:
+            return
+        figures = json.loads(self.value("trainer.figures")) if self.value("trainer.figures") else None
+        tmp = self.state_file.with_name(self.state_file.name + ".tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump({"core": self.core, "ids": self.ids, "figures": figures}, f, protocol=pickle.HIGHEST_PROTOCOL)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.state_file)
 
 
 PROCESS = Trainer

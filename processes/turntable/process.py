@@ -7,11 +7,17 @@ slewed reference itself, the PID does not run and table.cmd is not written. A de
 process in its `fault` state (message in its health), the drive is told to stop, and the next tick
 tries again. The table angle psi is all the rig knows: the misalignment eps (alpha = psi + eps) lives
 in the sim driver.
+
+Safe state (`table.safe` says why, '' when none): when `opt.psi_ref` has not been sent or confirmed for
+`cmd_timeout_s`, the encoder has not been read for `feedback_timeout_s`, or the e-stop is pressed (or
+its process lost), the table stops: the reference is held where the table is (a positioning drive is
+told STOP) until every reason is gone; then it slews to psi_ref again.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 from dsim import Process, Var
 
@@ -24,8 +30,10 @@ from .table import Reference, Settled
 class Turntable(Process):
     rate = 200.0  # paper §V-A: the turntable interface runs at 200 Hz
     drivers = ("sim", "rs232")
-    inputs = ("opt.psi_ref",)
+    inputs = ("opt.psi_ref", "estop.active")
     params = {
+        "cmd_timeout_s": 0.1, "feedback_timeout_s": 0.1,  # silent this long: stop (safe state)
+        "estop_required": False,  # true: stopped until the e-stop process (processes/estop) is heard
         "psi_min_deg": -20.0, "psi_max_deg": 20.0,  # covers the baseline sweep -18..10° (paper Table I)
         "psi_rate_max_dps": 10.0,  # reference slew: a 2° sweep step in 0.2 s, smooth for the balance
         # Gains: closed-loop poles at a triple -15 rad/s for the default plant (psi'' = K·u - a·psi',
@@ -47,14 +55,17 @@ class Turntable(Process):
         Var("table.cmd", limits=(-1.0, 1.0), description="motor command, a fraction of the torque limit"),
         Var("table.target", unit="deg", description="the reference in force: opt.psi_ref clamped to the range"),
         Var("table.settled", "bool", description="at the target and still: the experiment may average"),
+        Var("table.safe", "str", description="why the table is stopped (safe state); '' when it follows opt.psi_ref"),
     )
     sim_outputs = (Var("truth.alpha", unit="deg", description="true angle of attack = psi + eps_true"),)
     sim_params = ("eps_true_deg",)  # what Algorithm 2 must estimate: not shown by `dsim ls`
 
     @classmethod
     def check_params(cls, p):
+        if not isinstance(p["estop_required"], bool):
+            raise ValueError(f"estop_required = {p['estop_required']!r} must be true or false")
         for key in ("psi_rate_max_dps", "inertia_kgm2", "friction_Nms", "torque_max_Nm", "encoder_count_deg",
-                    "settle_tol_deg", "settle_rate_dps"):
+                    "settle_tol_deg", "settle_rate_dps", "cmd_timeout_s", "feedback_timeout_s"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
         for key in ("kp", "ki", "kd", "tf_s", "settle_hold_s"):
@@ -81,14 +92,28 @@ class Turntable(Process):
         self.pid.start(self.ref.value, psi)
         self.positioning = bool(getattr(self.dev, "positioning", False))
         self.settled = Settled(p["settle_tol_deg"], p["settle_rate_dps"], p["settle_hold_s"])
+        self.psi, self.heard = psi, time.monotonic()
+        self.safe = "starting"  # held until the first step's checks
+        self.write("table.safe", self.safe)
 
     def step(self):
         dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
+        p = self.p
+        quiet = time.monotonic() - self.heard
+        was = self.safe
+        why = self.guard("table.safe", self.estop(p["cmd_timeout_s"], p["estop_required"]), self.silent("opt.psi_ref", p["cmd_timeout_s"]),
+                         f"no encoder reading for over {p['feedback_timeout_s'] * 1e3:.0f} ms"
+                         if quiet > p["feedback_timeout_s"] else "")
+        if why and not was:
+            self.ref.hold(self.psi)
+            if self.positioning:
+                self.dev.stop()
         psi = self.from_device(lambda: self.dev.step(dt), TableError)  # the table ran a period under the last command
         if psi is None:
             self.dev.stop()
             return
-        ref = self.ref.step(self._psi_ref(), dt)
+        self.psi, self.heard = psi, time.monotonic()
+        ref = self.ref.step(None if why else self._psi_ref(), dt)
         out = {}
         if self.positioning:
             self.dev.command(ref)

@@ -42,6 +42,10 @@ class Reference:
         self.value = float(psi0)  # from where the table is: a table out of range slews back into it
         self.target = min(psi_max, max(psi_min, self.value))
 
+    def hold(self, psi: float) -> None:
+        """Stop the ramp where the table is (clamped to the range): the target until the next psi_ref."""
+        self.value = self.target = min(self.psi_max, max(self.psi_min, float(psi)))
+
     def step(self, psi_ref: float | None, dt: float) -> float:
         if psi_ref is not None and not math.isnan(psi_ref):
             self.target = min(self.psi_max, max(self.psi_min, psi_ref))
