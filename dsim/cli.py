@@ -118,7 +118,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     if not host.processes:
         raise CliError(f"host {host.name} in {cfg.path} has no processes")
     try:
-        return Launcher(cfg, host).run()
+        return Launcher(cfg, host, fork=not args.spawn).run()
     except LaunchError as exc:
         raise CliError(str(exc)) from None
 
@@ -315,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("up", parents=[common], help="start every process of a host")
     p.add_argument("hosts_file", nargs="?", help="hosts file (same as -f)")
+    p.add_argument("--spawn", action="store_true",
+                   help="start each process as a new interpreter, not from the fork server (slower restarts)")
     p.set_defaults(fn=cmd_up)
     p = sub.add_parser("ls", parents=[common], help="list processes and variables")
     p.add_argument("--json", action="store_true")

@@ -37,7 +37,7 @@ class ProcessConf:
     spin_us: float = 0.0
     job: bool = False
     restart_max: int = 5
-    restart_backoff_s: float = 0.5
+    restart_backoff_s: float = 0.2
     params: dict[str, Any] = field(default_factory=dict)
 
 
@@ -183,7 +183,7 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
     else:
         for key in set(restart) - RESTART_KEYS:
             errors.append(f"{where}.restart.{key}: unknown key (known: max, backoff_s)")
-        mx, backoff = restart.get("max", 5), restart.get("backoff_s", 0.5)
+        mx, backoff = restart.get("max", 5), restart.get("backoff_s", 0.2)
         if not (isinstance(mx, int) and not isinstance(mx, bool) and mx >= 0):
             errors.append(f"{where}.restart.max: expected an integer >= 0, got {mx!r}")
         elif not (_number(backoff) and backoff >= 0):
@@ -198,8 +198,11 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
     return conf
 
 
-def load(path: str | os.PathLike) -> Config:
-    """Load and validate a hosts file; raises ConfigError listing every problem."""
+def load(path: str | os.PathLike, only: str | None = None) -> Config:
+    """Load and validate a hosts file; raises ConfigError listing every problem.
+
+    only: load that one process (and the file's structure), not the modules of the others: what a process
+    that `dsim up` starts needs, when `dsim up` has checked the whole file (a restart within a second)."""
     path = Path(path)
     try:
         raw = yaml.safe_load(path.read_text())
@@ -280,6 +283,8 @@ def load(path: str | os.PathLike) -> Config:
                 errors.append(f"{pwhere}: the name {pname!r} is already used on host {seen[pname]}")
                 continue
             seen[pname] = hname
+            if only is not None and pname != only:
+                continue
             conf = _process(pwhere, pname, hname, praw, errors)
             if conf is None:
                 continue

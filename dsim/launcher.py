@@ -15,8 +15,10 @@ import zenoh
 
 from .bus import zenoh_config
 from .config import Config, Host, ProcessConf
+from .forkserver import Forked, ForkServer
 
 STOP_GRACE_S = 5.0
+STABLE_S = 60.0  # a process that ran this long before it crashed starts its restart count afresh
 
 
 class LaunchError(RuntimeError):
@@ -26,8 +28,9 @@ class LaunchError(RuntimeError):
 @dataclass
 class Child:
     conf: ProcessConf
-    popen: subprocess.Popen | None = None
+    popen: subprocess.Popen | Forked | None = None
     restarts: int = 0
+    started: float = 0.0
     next_start: float = 0.0
     done: bool = False
     pumps: list[threading.Thread] = field(default_factory=list)
@@ -36,8 +39,13 @@ class Child:
 class Launcher:
     """Starts every process of one host and keeps them running by their restart policy."""
 
-    def __init__(self, cfg: Config, host: Host, out: IO[str] = sys.stdout, echo: bool = True) -> None:
+    def __init__(self, cfg: Config, host: Host, out: IO[str] = sys.stdout, echo: bool = True,
+                 fork: bool = True) -> None:
+        """fork: start the processes from a fork server (dsim/forkserver.py) that has imported their modules,
+        so that a restart takes a fraction of a second; else each is a fresh interpreter."""
         self.cfg = cfg
+        self.fork = fork
+        self.server: ForkServer | None = None
         self.host = host
         self.out = out
         self.echo = echo
@@ -46,6 +54,8 @@ class Launcher:
         self._stop = threading.Event()
         self._print_lock = threading.Lock()
         self.router: zenoh.Session | None = None
+        # this launch, for a restarted process to find what its crashed predecessor left (the optimiser's run)
+        self.launch = f"{host.name}-{os.getpid()}-{time.time_ns()}"
 
     def say(self, who: str, line: str) -> None:
         with self._print_lock:
@@ -58,15 +68,36 @@ class Launcher:
                 self.say(name, raw.decode(errors="replace").rstrip("\n"))
         stream.close()
 
-    def _start(self, child: Child) -> None:
-        conf = child.conf
-        cmd = [sys.executable, "-u", "-m", "dsim.run", str(self.cfg.path), conf.name]
+    @staticmethod
+    def _env() -> dict[str, str]:
         # one BLAS thread per process: processes are many and cores few, and a second thread of a small
         # product only waits for the first (p95 of 150 RBF evaluations: 0.45 ms with one, 6-24 ms with two)
-        env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-               **os.environ, "PYTHONUNBUFFERED": "1"}
-        child.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                                       start_new_session=True)
+        return {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **os.environ,
+                "PYTHONUNBUFFERED": "1"}
+
+    def _start_server(self) -> None:
+        modules = sorted({m for c in self.children.values()
+                          for m in (c.conf.cls.__module__, f"{c.conf.cls.__module__.rsplit('.', 1)[0]}.{c.conf.driver}")})
+        try:
+            self.server = ForkServer(str(self.cfg.path), modules, self._env())
+        except (RuntimeError, OSError) as exc:
+            self.say("dsim", f"{exc}: each process starts as a new interpreter")
+
+    def _start(self, child: Child) -> None:
+        conf = child.conf
+        env = {**self._env(), "DSIM_LAUNCH": self.launch, "DSIM_RESTART": str(child.restarts)}
+        child.popen = None
+        if self.server is not None:
+            try:
+                child.popen = self.server.spawn(conf.name, env)
+            except (RuntimeError, OSError) as exc:
+                self.say("dsim", f"{exc}: each process starts as a new interpreter from now on")
+                self.server = None
+        if child.popen is None:
+            child.popen = subprocess.Popen([sys.executable, "-u", "-m", "dsim.run", str(self.cfg.path), conf.name],
+                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
+                                           start_new_session=True)
+        child.started = time.monotonic()
         t = threading.Thread(target=self._pump, args=(conf.name, child.popen.stdout), daemon=True)
         t.start()
         child.pumps = [t]
@@ -86,13 +117,17 @@ class Launcher:
                               f"(is another `dsim up` running there?): {str(exc).split(' at /')[0]}") from None
         self.say("dsim", f"session {self.cfg.session}, host {self.host.name}, router {self.host.router}, "
                          f"{len(self.children)} processes")
-        for child in self.children.values():
-            self._start(child)
         code = 0
         try:
+            if self.fork:
+                self._start_server()
+            for child in self.children.values():
+                self._start(child)
             code = self._supervise()
         finally:
             self._shutdown()
+            if self.server is not None:
+                self.server.close()
             self.router.close()
         return code
 
@@ -121,6 +156,8 @@ class Launcher:
                     child.done = True
                     continue
                 how = f"killed by signal {-rc}" if rc < 0 else f"exited with code {rc}"
+                if now - child.started >= STABLE_S:
+                    child.restarts = 0  # a new incident, not a crash loop
                 if child.restarts >= child.conf.restart_max:
                     self.say("dsim", f"{name} {how}; gave up after {child.restarts} restarts")
                     child.done = True

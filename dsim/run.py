@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        cfg = load(args.hosts)
+        cfg = load(args.hosts, only=args.process)  # `dsim up` has checked the whole file
         conf = cfg.process(args.process)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

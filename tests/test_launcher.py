@@ -26,14 +26,21 @@ def pid_of(up, name: str) -> int:
     return procs[name]["pid"] if name in procs else -1
 
 
-def test_a_killed_process_is_restarted(up):
-    u = up(TUNNEL)
+def parent(pid: int) -> int:
+    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.parametrize("args", [(), ("--spawn",)])
+def test_a_killed_process_is_restarted(up, args):
+    u = up(TUNNEL, args=args)
     u.wait_alive(["tunnel"])
     first = pid_of(u, "tunnel")
     os.kill(first, signal.SIGKILL)
     wait_for(lambda: "tunnel killed by signal 9; restart 1/3" in u.output(), 10, what="restart notice")
     wait_for(lambda: pid_of(u, "tunnel") not in (-1, first), 10, interval=0.2, what="a new tunnel process")
     assert re.search(r"^\[dsim\s*\] started tunnel \(pid \d+", u.output(), re.M)
+    # forked by the fork server (a child of it, not of `dsim up`), or with --spawn a new interpreter of its own
+    assert (parent(pid_of(u, "tunnel")) == u.proc.pid) == bool(args)
 
 
 def test_a_process_that_keeps_crashing_is_given_up(up):
