@@ -7,6 +7,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,10 +32,19 @@ def _config(args: argparse.Namespace) -> tuple[Config, Host]:
     return cfg, cfg.host(args.host)
 
 
+def _client(cfg: Config, host: Host, args: argparse.Namespace) -> dict:
+    """The CLI's zenoh settings: with the file's `security`, as --user (a role), its password from
+    DSIM_PASSWORD or the lab's users.txt."""
+    try:
+        return cfg.client_settings(host, args.connect, user=args.user, password=os.environ.get("DSIM_PASSWORD"))
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+
+
 def connect(args: argparse.Namespace, inputs: tuple[str, ...] = (), poll: float | None = None) -> Bus:
     """An observer on the session of the hosts file: no variables, no token, not listed by `dsim ls`."""
     cfg, host = _config(args)
-    settings = cfg.client_settings(host, args.connect)
+    settings = _client(cfg, host, args)
     bus = Bus(cfg.session, f"cli{os.getpid()}", host=host.name, zenoh_settings=settings, inputs=inputs,
               observer=True, poll=poll)
     try:
@@ -121,6 +131,21 @@ def cmd_up(args: argparse.Namespace) -> int:
         return Launcher(cfg, host, fork=not args.spawn).run()
     except LaunchError as exc:
         raise CliError(str(exc)) from None
+
+
+def cmd_secrets(args: argparse.Namespace) -> int:
+    from .security import make_secrets
+
+    cfg = load(args.hosts_file or args.file)
+    out = Path(args.output)
+    try:
+        written = make_secrets(out, {h.name: h.address for h in cfg.hosts.values()}, cfg.everyone)
+    except ImportError as exc:
+        raise CliError(f"dsim secrets needs the cryptography package ({exc})") from None
+    print(f"{len(written)} files in {out}: users.txt (keep it to the lab's PCs), the CA and a certificate per host "
+          f"and role. In {cfg.path}: security: {{dir: {os.path.relpath(out, cfg.path.parent)}, tls: true, "
+          "users: true, acl: true}")
+    return 0
 
 
 def cmd_ls(args: argparse.Namespace) -> int:
@@ -296,7 +321,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     cfg, host = _config(args)
     try:
-        n = replay(args.input, cfg.session, cfg.client_settings(host, args.connect), rate=args.rate)
+        n = replay(args.input, cfg.session, _client(cfg, host, args), rate=args.rate)
     except (OSError, ValueError) as exc:
         raise CliError(f"cannot replay {args.input}: {exc}") from None
     print(f"replayed {n} messages from {args.input}")
@@ -311,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="hosts file (default: $DSIM_HOSTS or ./hosts.yaml)")
     common.add_argument("--host", help="host of the hosts file (default: this machine's, else localhost)")
     common.add_argument("--connect", action="append", help="zenoh endpoint to connect to instead of the host router")
+    common.add_argument("--user", default=os.environ.get("DSIM_USER", "monitor"), choices=["monitor", "operator"],
+                        help="the role to connect as when the file has `security: {users: true}` (default: "
+                             "$DSIM_USER, else monitor; the password: $DSIM_PASSWORD, else the lab's users.txt)")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     p = sub.add_parser("up", parents=[common], help="start every process of a host")
@@ -318,6 +346,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spawn", action="store_true",
                    help="start each process as a new interpreter, not from the fork server (slower restarts)")
     p.set_defaults(fn=cmd_up)
+    p = sub.add_parser("secrets", parents=[common], help="make a lab's users, passwords and certificates")
+    p.add_argument("hosts_file", nargs="?", help="hosts file (same as -f)")
+    p.add_argument("-o", "--output", required=True, help="the folder to write them to")
+    p.set_defaults(fn=cmd_secrets)
     p = sub.add_parser("ls", parents=[common], help="list processes and variables")
     p.add_argument("--json", action="store_true")
     p.set_defaults(fn=cmd_ls)

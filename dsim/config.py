@@ -12,10 +12,12 @@ from typing import Any
 
 import yaml
 
+from .security import MONITOR, ROLES, ROUTER, access_control, read_users
 from .runtime import Process
 
 NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-TOP_KEYS = {"session", "sync_period_ms", "zenoh", "hosts"}
+TOP_KEYS = {"session", "sync_period_ms", "zenoh", "security", "hosts"}
+SECURITY_KEYS = {"dir", "tls", "users", "acl"}
 ZENOH_KEYS = {"mode", "multicast", "extra"}
 HOST_KEYS = {"address", "hostnames", "router", "connect", "processes"}
 PROC_KEYS = {"module", "driver", "rate", "spin_us", "job", "restart", "params"}
@@ -52,6 +54,19 @@ class Host:
 
 
 @dataclass
+class Security:
+    """hosts.yaml `security`: what `dsim secrets` made in `dir` (relative to the hosts file), and what to use."""
+
+    dir: Path
+    tls: bool = False  # tls/ endpoints, mutual TLS with the lab's CA (each host's certificate)
+    users: bool = False  # user/password authentication (users.txt)
+    acl: bool = False  # zenoh access control (dsim/security.py), needs users
+
+    def file(self, name: str) -> str:
+        return str(self.dir / name)
+
+
+@dataclass
 class Config:
     path: Path
     session: str
@@ -59,7 +74,9 @@ class Config:
     mode: str = "peer"  # how processes join: peer (direct links between them) or client (all via the router)
     multicast: bool = False
     zenoh_extra: dict[str, Any] = field(default_factory=dict)
+    security: Security | None = None
     hosts: dict[str, Host] = field(default_factory=dict)
+    everyone: list[str] = field(default_factory=list)  # every process of the file (`load(only=...)` too)
 
     def process(self, name: str) -> ProcessConf:
         for host in self.hosts.values():
@@ -87,17 +104,55 @@ class Config:
 
     # zenoh settings for the three kinds of participant
     def router_settings(self, host: Host) -> dict[str, Any]:
-        return {"mode": "router", "listen": [host.router], "connect": list(host.connect),
-                "multicast": self.multicast, "extra": self.zenoh_extra}
+        return self._secure({"mode": "router", "listen": [host.router], "connect": list(host.connect),
+                             "multicast": self.multicast}, ROUTER, host.name)
 
-    def process_settings(self, host: Host) -> dict[str, Any]:
+    def process_settings(self, host: Host, process: str) -> dict[str, Any]:
         listen = [f"tcp/{host.address}:0"] if self.mode == "peer" else []
-        return {"mode": self.mode, "listen": listen, "connect": [host.router],
-                "multicast": self.multicast, "extra": self.zenoh_extra}
+        return self._secure({"mode": self.mode, "listen": listen, "connect": [host.router],
+                             "multicast": self.multicast}, process, host.name)
 
-    def client_settings(self, host: Host, connect: list[str] | None = None) -> dict[str, Any]:
-        return {"mode": "client", "connect": connect or [host.router], "multicast": False,
-                "extra": self.zenoh_extra}
+    def client_settings(self, host: Host, connect: list[str] | None = None, user: str = MONITOR,
+                        password: str | None = None) -> dict[str, Any]:
+        """A CLI's: with `security.users`, as `user` (a role: monitor or operator), its password given or
+        read from users.txt."""
+        return self._secure({"mode": "client", "connect": connect or [host.router], "multicast": False},
+                            user, user if user in ROLES else host.name, password)
+
+    def _secure(self, settings: dict[str, Any], user: str, cert: str, password: str | None = None) -> dict[str, Any]:
+        """`settings` with the `security` of the file: tls/ endpoints and certificates, user and password,
+        the access control; `user` is who connects, `cert` the name of its certificate."""
+        extra = dict(self.zenoh_extra)
+        sec = self.security
+        needed = [] if sec is None else (["users.txt"] if sec.users else []) + ([f"{cert}.pem"] if sec.tls else [])
+        missing = [n for n in needed if not Path(sec.file(n)).is_file()]
+        if missing:
+            raise ConfigError(f"{self.path}: security.dir {sec.dir} has no {', '.join(missing)} (make them with "
+                              f"`dsim secrets {self.path} -o {sec.dir}`)")
+        if sec is not None and sec.tls:
+            for key in ("listen", "connect"):
+                settings[key] = [e.replace("tcp/", "tls/", 1) for e in settings.get(key, [])]
+            tls = "transport/link/tls/"
+            extra.update({tls + "root_ca_certificate": sec.file("ca.pem"), tls + "enable_mtls": True,
+                          tls + "listen_certificate": sec.file(f"{cert}.pem"),
+                          tls + "listen_private_key": sec.file(f"{cert}.key"),
+                          tls + "connect_certificate": sec.file(f"{cert}.pem"),
+                          tls + "connect_private_key": sec.file(f"{cert}.key")})
+        if sec is not None and sec.users:
+            table = Path(sec.file("users.txt"))
+            if password is None:
+                known = read_users(table) if table.is_file() else {}
+                if user not in known:
+                    raise ConfigError(f"{table}: no password for {user!r} (run `dsim secrets {self.path} -o {sec.dir}`,"
+                                      " or give the role's password)")
+                password = known[user]
+            auth = "transport/auth/usrpwd/"
+            extra.update({auth + "user": user, auth + "password": password})
+            if settings["mode"] != "client":  # who accepts connections checks them
+                extra[auth + "dictionary_file"] = str(table)
+        if sec is not None and sec.acl:
+            extra["access_control"] = access_control(self.session, self.everyone)
+        return {**settings, "extra": extra}
 
 
 def _number(v: Any) -> bool:
@@ -198,6 +253,23 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
     return conf
 
 
+def _security(raw: Any, path: Path, errors: list[str]) -> Security | None:
+    if not isinstance(raw, dict) or not isinstance(raw.get("dir"), str):
+        errors.append("security: expected a mapping with dir (what `dsim secrets` made) and tls, users, acl")
+        return None
+    for key in set(raw) - SECURITY_KEYS:
+        errors.append(f"security.{key}: unknown key (known: {', '.join(sorted(SECURITY_KEYS))})")
+    flags = {}
+    for key in ("tls", "users", "acl"):
+        flags[key] = raw.get(key, False)
+        if not isinstance(flags[key], bool):
+            errors.append(f"security.{key}: expected true or false, got {flags[key]!r}")
+    sec = Security(path.parent / raw["dir"], **{k: bool(v) for k, v in flags.items()})
+    if sec.acl and not sec.users:
+        errors.append("security.acl: needs users (the access control tells processes apart by their user)")
+    return sec
+
+
 def load(path: str | os.PathLike, only: str | None = None) -> Config:
     """Load and validate a hosts file; raises ConfigError listing every problem.
 
@@ -241,6 +313,9 @@ def load(path: str | os.PathLike, only: str | None = None) -> Config:
             errors.append("zenoh.extra: expected a mapping of zenoh config paths to values")
         else:
             cfg.zenoh_extra = dict(z.get("extra") or {})
+    sec = raw.get("security")
+    if sec is not None:
+        cfg.security = _security(sec, path, errors)
     hosts = raw.get("hosts")
     if not isinstance(hosts, dict) or not hosts:
         errors.append("hosts: expected a mapping of host names to hosts")
@@ -283,6 +358,7 @@ def load(path: str | os.PathLike, only: str | None = None) -> Config:
                 errors.append(f"{pwhere}: the name {pname!r} is already used on host {seen[pname]}")
                 continue
             seen[pname] = hname
+            cfg.everyone.append(pname)
             if only is not None and pname != only:
                 continue
             conf = _process(pwhere, pname, hname, praw, errors)

@@ -15,7 +15,7 @@ from .runtime import Process
 def build(cfg: Config, conf: ProcessConf) -> Process:
     host = cfg.hosts[conf.host]
     params = {**conf.cls.params, **conf.params}
-    bus = Bus(cfg.session, conf.name, host=host.name, zenoh_settings=cfg.process_settings(host),
+    bus = Bus(cfg.session, conf.name, host=host.name, zenoh_settings=cfg.process_settings(host, conf.name),
               outputs=conf.cls.variables(conf.name, params, conf.driver), inputs=conf.cls.input_patterns(conf.driver),
               period=cfg.sync_period_ms * 1e-3,
               meta={"module": conf.module, "driver": conf.driver, "rate": conf.rate,

@@ -23,7 +23,7 @@ def test_the_default_hosts_file_loads():
     assert {"tunnel", "windtunnel", "balance", "turntable", "servos", "cameras"} <= set(cfg.process_names())
     assert cfg.process("optimiser").job and cfg.process("tunnel").rate == 10.0
     host = cfg.host("localhost")
-    assert cfg.process_settings(host)["connect"] == [host.router]
+    assert cfg.process_settings(host, "p")["connect"] == [host.router]
     assert cfg.router_settings(host)["mode"] == "router"
 
 

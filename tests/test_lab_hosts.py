@@ -33,7 +33,7 @@ def test_the_hosts_routers_connect_to_each_other_on_their_own_addresses(lab):
     for h in lab.hosts.values():
         assert h.router.startswith(f"tcp/{h.address}:")
         assert sorted(h.connect) == sorted(r for n, r in routers.items() if n != h.name)
-        for settings in (lab.router_settings(h), lab.process_settings(h), lab.client_settings(h)):
+        for settings in (lab.router_settings(h), lab.process_settings(h, "p"), lab.client_settings(h)):
             zenoh_config(settings)  # a malformed endpoint or key is refused here, before any socket
 
 

@@ -76,7 +76,8 @@ def rig_hosts(src: Path, dst: Path, host: str | None) -> list[str]:
 @contextmanager
 def running_rig(src: Path, host: str | None = None, say=lambda *a: None):
     """The non-job processes of one host of `src` running under `dsim up` on a fresh session and port,
-    all in the `running` state: yields (launcher Popen, a CLI bus on the session, process names)."""
+    all up (`running`, or `safe` for an actuator with nothing to command it): yields (launcher Popen, a CLI
+    bus on the session, process names)."""
     with tempfile.TemporaryDirectory() as tmp:
         hosts = Path(tmp) / "hosts.yaml"
         names = rig_hosts(src, hosts, host)
@@ -89,13 +90,14 @@ def running_rig(src: Path, host: str | None = None, say=lambda *a: None):
             while bus is None:
                 try:
                     # no subscription: health() asks each owner's snapshot, so the bench adds no load
-                    bus = connect(argparse.Namespace(file=str(hosts), host=None, connect=None))
+                    bus = connect(argparse.Namespace(file=str(hosts), host=None, connect=None, user="monitor"))
                 except CliError:
                     if time.monotonic() > deadline or up.poll() is not None:
                         raise
                     time.sleep(0.2)  # the launcher's router is not listening yet
             try:
-                while time.monotonic() < deadline and not all(health(bus, n).get("state") == "running"
+                # safe: an actuator up and holding, as one does with nothing to command it (no optimiser here)
+                while time.monotonic() < deadline and not all(health(bus, n).get("state") in ("running", "safe")
                                                                for n in names):
                     time.sleep(0.2)
                 yield up, bus, names

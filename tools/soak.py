@@ -32,20 +32,10 @@ from bench_rig import running_rig  # noqa: E402
 from dsim.cli import health  # noqa: E402
 
 
-def process_pids(root: int) -> dict[str, int]:
-    """name -> pid of the launcher's children (`python -m dsim.run HOSTS NAME`)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            argv = (d / "cmdline").read_bytes().split(b"\0")
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == root and b"dsim.run" in argv:
-            out[argv[argv.index(b"dsim.run") + 2].decode()] = int(d.name)
-    return out
+def process_pids(bus, names: list[str]) -> dict[str, int]:
+    """name -> pid of each process, from its meta (the fork server's children carry its command line)."""
+    peers = bus.peers()
+    return {n: int(peers[n].meta["pid"]) for n in names if n in peers and "pid" in peers[n].meta}
 
 
 def rss_kb(pid: int) -> int | None:
@@ -103,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     with running_rig(a.hosts, a.host, say) as (up, bus, names):
         say(f"all running; warm-up {a.warmup:g} s")
         time.sleep(a.warmup)
-        pids = process_pids(up.pid)
+        pids = process_pids(bus, names)
         t0 = time.monotonic()
         end = t0 + 60.0 * a.minutes
         while True:
