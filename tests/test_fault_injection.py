@@ -138,7 +138,7 @@ def test_every_process_killed_in_turn_and_the_experiment_loses_and_repeats_no_sa
 
 @pytest.mark.parametrize("cut", [0, 1, 7])
 def test_a_journal_line_cut_short_by_a_crash_is_dropped(tmp_path, cut):
-    from processes.optimiser import journal
+    from dsim import journal
 
     path = tmp_path / "samples.jsonl"
     journal.append(path, {"i": 0})

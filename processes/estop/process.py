@@ -9,11 +9,9 @@ be another driver.
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
-from dsim import Process, Var
+from dsim import Process, Var, journal
 
 
 class EStop(Process):
@@ -35,7 +33,7 @@ class EStop(Process):
         active = self.p["active"]
         if self.latch is not None and self.latch.is_file():
             try:
-                active = active or bool(json.loads(self.latch.read_text())["active"])
+                active = active or bool(journal.load(self.latch)["active"])
             except (ValueError, KeyError, TypeError) as exc:  # unreadable: stay on the safe side
                 self.last_error, active = f"{self.latch}: {exc}: e-stop pressed", True
         self.write("estop.active", active)
@@ -46,11 +44,9 @@ class EStop(Process):
         self._save(self.value("estop.active"))
 
     def _save(self, active: bool) -> None:
-        """Keep the latch file in step with the variable, atomically (a crash leaves the old or the new one)."""
+        """Keep the latch file in step with the variable (atomically: journal.dump)."""
         if self.latch is None or active == self.saved:
             return
         self.latch.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.latch.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"active": bool(active)}))
-        os.replace(tmp, self.latch)
+        journal.dump(self.latch, {"active": bool(active)})
         self.saved = active

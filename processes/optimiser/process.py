@@ -20,7 +20,8 @@ Crashes lose nothing (issue 8): every record is journalled (journal.py) as it is
 that `dsim up` restarts resumes the unfinished run of its launch at the sample it was taking. The
 trainer gets every recorded sample again (it keeps each sample id once), a zero cut short is taken
 again with the wind set point it saved, and an average during which the rig was disturbed (a safe
-state, the table or the shape unsettled, a pause in balance.F: a process restarting) is taken again.
+state, the controller holding, the wind's set point written, a pause in balance.F: a process restarting)
+is taken again.
 """
 
 from __future__ import annotations
@@ -34,13 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dsim import Process, Var
+from dsim import Process, Var, journal
 from dsim.spec import NoAnswer
 from processes.trainer.blob import unpack_model
 from processes.trainer.rbf import OnboardModel
 from processes.wing.geometry import CHORD_M, N_ACTUATORS, SPAN_M
 
-from . import journal
 from .domain import Domain
 from .matrix import Matrix, Phase, load_matrix
 from .misalignment import estimate_misalignment

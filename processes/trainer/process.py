@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import pickle
 import time
 from pathlib import Path
 
 import numpy as np
 
-from dsim import Process, Var
+from dsim import Process, Var, journal
 from processes.optimiser.domain import Domain
 from processes.optimiser.offline import Trainer as Core
 
@@ -81,6 +80,7 @@ class Trainer(Process):
         self.core = Core(self.domain, tuple(p["sizes"]), p["seed"], p["validation_fraction"], p["min_samples"],
                          p["capacity"], trend=p["trend"], width=float(p["width"]))
         self.ids: set[int] = set()  # the samples learnt
+        self.figures: dict | None = None  # those of the last training iteration
 
     @property
     def seen(self) -> int:
@@ -110,6 +110,7 @@ class Trainer(Process):
             self._save()
 
     def _publish(self, figures: dict, seconds: float) -> None:
+        self.figures = figures
         blob = pack_model(self.core.model, self.seen, self.domain.alpha, self.domain.u)
         val = figures["rmse_val"] or [math.nan, math.nan]
         self.bus.write_many({"trainer.model": blob, "trainer.trained_on": self.seen,
@@ -125,22 +126,17 @@ class Trainer(Process):
             return
         with open(path, "rb") as f:  # our own file, in the run's directory
             saved = pickle.load(f)
-        self.core, self.ids, figures = saved["core"], saved["ids"], saved["figures"]
+        self.core, self.ids = saved["core"], saved["ids"]
         print(f"trainer: took up {path}: {self.seen} samples learnt", flush=True)
         self.write("trainer.buffer_size", len(self.core.buffer))
-        if figures is not None:
-            self._publish(figures, 0.0)
+        if saved["figures"] is not None:
+            self._publish(saved["figures"], 0.0)
 
     def _save(self) -> None:
         if self.state_file is None:
             return
-        figures = json.loads(self.value("trainer.figures")) if self.value("trainer.figures") else None
-        tmp = self.state_file.with_name(self.state_file.name + ".tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump({"core": self.core, "ids": self.ids, "figures": figures}, f, protocol=pickle.HIGHEST_PROTOCOL)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.state_file)
+        journal.replace(self.state_file, pickle.dumps({"core": self.core, "ids": self.ids, "figures": self.figures},
+                                                      protocol=pickle.HIGHEST_PROTOCOL))
 
 
 PROCESS = Trainer

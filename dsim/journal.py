@@ -1,4 +1,5 @@
-"""A run directory's files written so that a crash at any instant leaves them readable (issue 8).
+"""A process's files written so that a crash at any instant leaves them readable (issue 8): the optimiser's
+run record, the trainer's state, the e-stop's latch.
 
 JSON Lines are appended a whole line at a time and synced; a line cut short by a crash is dropped (and cut
 off the file) when the journal is read back. Whole files are replaced atomically: the old one or the new.
@@ -33,13 +34,19 @@ def read(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in whole.decode().splitlines()]
 
 
-def dump(path: Path, data: dict[str, Any]) -> None:
-    """Write a JSON file atomically: a crash leaves the old file or the new one, never half of one."""
+def replace(path: Path, data: bytes) -> None:
+    """Write a file atomically: a crash leaves the old file or the new one, never half of one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    with open(tmp) as f:
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def dump(path: Path, data: dict[str, Any]) -> None:
+    """Write a JSON file atomically (`replace`)."""
+    replace(path, (json.dumps(data, indent=1) + "\n").encode())
 
 
 def load(path: Path) -> dict[str, Any] | None:
