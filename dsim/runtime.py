@@ -24,6 +24,21 @@ HEALTH_PERIOD = 0.5
 TRUTH = "truth."  # the simulation's ground truth: only sim drivers touch it
 CONFIRM_S = 0.02  # a command not written for this long is confirmed (sent again unchanged)
 ESTOP = "estop.active"  # the emergency stop (processes/estop): every actuator watches it
+# an actuator's safe-state parameters (`guard_actuator`), spread into its class's `params`
+ACTUATOR_PARAMS = {
+    "cmd_timeout_s": 0.1,  # its command silent this long: the safe state
+    "feedback_timeout_s": 0.1,  # its device silent this long: the safe state
+    "estop_required": False,  # true: in the safe state until the e-stop process (processes/estop) is heard
+}
+
+
+def check_actuator_params(p: dict[str, Any]) -> None:
+    """Raise ValueError naming a bad ACTUATOR_PARAMS value."""
+    if not isinstance(p["estop_required"], bool):
+        raise ValueError(f"estop_required = {p['estop_required']!r} must be true or false")
+    for key in ("cmd_timeout_s", "feedback_timeout_s"):
+        if not p[key] > 0:
+            raise ValueError(f"{key} = {p[key]} must be > 0")
 
 
 def health_var(process: str) -> Var:
@@ -75,6 +90,7 @@ class Process:
         self._confirm_at = 0.0
         self.safe = ""  # why this actuator is in its safe state; "" when it is not (`guard`)
         self.fault = ""  # the device's last error while it lasts (`from_device`)
+        self.heard = time.monotonic()  # the device's last good answer (`from_device`)
 
     # --- declared interface
     @classmethod
@@ -164,7 +180,7 @@ class Process:
         except errors as exc:
             self.fault = str(exc)
             return None
-        self.fault = ""
+        self.fault, self.heard = "", time.monotonic()
         return value
 
     def silent(self, name: str, limit: float) -> str:
@@ -197,6 +213,21 @@ class Process:
             self.safe = why
             self.write(var, why)
         return why
+
+    def start_guarded(self, var: str) -> None:
+        """An actuator's start (end of its setup): in its safe state ('starting') until the first
+        `guard_actuator`, its device just heard."""
+        self.safe, self.heard = "starting", time.monotonic()
+        self.write(var, self.safe)
+
+    def guard_actuator(self, var: str, command: str, lost: str) -> tuple[str, bool]:
+        """`guard` with an actuator's reasons (ACTUATOR_PARAMS): the e-stop, `command` silent, the device silent
+        since its last good `from_device` (said as `lost` ... for over N ms). (why, whether it was just entered)."""
+        p, was = self.p, self.safe
+        quiet = time.monotonic() - self.heard
+        why = self.guard(var, self.estop(p["cmd_timeout_s"], p["estop_required"]), self.silent(command, p["cmd_timeout_s"]),
+                         f"{lost} for over {p['feedback_timeout_s'] * 1e3:.0f} ms" if quiet > p["feedback_timeout_s"] else "")
+        return why, bool(why) and not was
 
     def sleep(self, seconds: float) -> bool:
         """Sleep unless asked to stop; False when stopping."""

@@ -15,9 +15,9 @@ until every reason is gone.
 from __future__ import annotations
 
 import math
-import time
 
 from dsim import Process, Var
+from dsim.runtime import ACTUATOR_PARAMS, check_actuator_params
 from processes.wing.geometry import N_ACTUATORS
 
 from .dynamixel import PARAMS as DYNAMIXEL_PARAMS
@@ -30,9 +30,7 @@ class Servos(Process):
     drivers = ("sim", "dynamixel")
     inputs = ("control.theta_cmd", "estop.active")
     params = {
-        "cmd_timeout_s": 0.1,  # a command silent this long: hold position (safe state)
-        "feedback_timeout_s": 0.1,  # servos silent this long: say so, hold (what a servo does by itself)
-        "estop_required": False,  # true: hold until the e-stop process (processes/estop) is heard
+        **ACTUATOR_PARAMS,  # the safe state: hold position (what a servo does by itself without the bus)
         "delay_s": 0.015,  # paper §V-A: fixed 15 ms USB delay (an FTDI latency timer, DESIGN §5)
         "theta_max_deg": 25.0,  # paper §V-A: servo angles held to ±25°
         "slew_dps": 300.0,  # loaded speed of a high-performance RS-485 servo (~0.2 s/60°)
@@ -59,13 +57,12 @@ class Servos(Process):
 
     @classmethod
     def check_params(cls, p):
-        if not isinstance(p["estop_required"], bool):
-            raise ValueError(f"estop_required = {p['estop_required']!r} must be true or false")
+        check_actuator_params(p)
         check_dynamixel(p, N_ACTUATORS)
         for key in ("delay_s", "tau_s", "backlash_deg", "kappa", "kappa_skin"):
             if not p[key] >= 0:
                 raise ValueError(f"{key} = {p[key]} must be >= 0")
-        for key in ("slew_dps", "r_mm", "cmd_timeout_s", "feedback_timeout_s"):
+        for key in ("slew_dps", "r_mm"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
         if not 0 < p["theta_max_deg"] <= 90:
@@ -82,20 +79,13 @@ class Servos(Process):
     def setup(self):
         self.dev = self.driver_module(self.driver).Device(self.p, self.write)
         self.theta = self.dev.step(0.0)
-        self.heard = time.monotonic()  # the servos' last answer
         self.write("servos.theta", self.theta)
         self.dev.command(self.theta)
-        self.safe = "starting"  # held until the first step's checks
-        self.write("servos.safe", self.safe)
+        self.start_guarded("servos.safe")
 
     def step(self):
-        p = self.p
-        quiet = time.monotonic() - self.heard
-        was = self.safe
-        why = self.guard("servos.safe", self.estop(p["cmd_timeout_s"], p["estop_required"]), self.silent("control.theta_cmd", p["cmd_timeout_s"]),
-                         f"no answer from the servos for over {p['feedback_timeout_s'] * 1e3:.0f} ms"
-                         if quiet > p["feedback_timeout_s"] else "")
-        if why and not was:
+        why, entered = self.guard_actuator("servos.safe", "control.theta_cmd", "no answer from the servos")
+        if entered:
             self.dev.command(self.theta)  # hold where they are
         elif not why:
             try:
@@ -106,5 +96,5 @@ class Servos(Process):
         # counted in the health) delays the twin by a period rather than making it jump
         theta = self.from_device(lambda: self.dev.step(1.0 / self.rate_hz), ServoError)
         if theta is not None:
-            self.theta, self.heard = theta, time.monotonic()
+            self.theta = theta
             self.write("servos.theta", theta)

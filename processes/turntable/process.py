@@ -17,9 +17,9 @@ told STOP) until every reason is gone; then it slews to psi_ref again.
 from __future__ import annotations
 
 import math
-import time
 
 from dsim import Process, Var
+from dsim.runtime import ACTUATOR_PARAMS, check_actuator_params
 
 from .pid import PID
 from .rs232 import PARAMS as RS232_PARAMS
@@ -32,8 +32,7 @@ class Turntable(Process):
     drivers = ("sim", "rs232")
     inputs = ("opt.psi_ref", "estop.active")
     params = {
-        "cmd_timeout_s": 0.1, "feedback_timeout_s": 0.1,  # silent this long: stop (safe state)
-        "estop_required": False,  # true: stopped until the e-stop process (processes/estop) is heard
+        **ACTUATOR_PARAMS,  # the safe state: stop
         "psi_min_deg": -20.0, "psi_max_deg": 20.0,  # covers the baseline sweep -18..10° (paper Table I)
         "psi_rate_max_dps": 10.0,  # reference slew: a 2° sweep step in 0.2 s, smooth for the balance
         # Gains: closed-loop poles at a triple -15 rad/s for the default plant (psi'' = K·u - a·psi',
@@ -62,10 +61,9 @@ class Turntable(Process):
 
     @classmethod
     def check_params(cls, p):
-        if not isinstance(p["estop_required"], bool):
-            raise ValueError(f"estop_required = {p['estop_required']!r} must be true or false")
+        check_actuator_params(p)
         for key in ("psi_rate_max_dps", "inertia_kgm2", "friction_Nms", "torque_max_Nm", "encoder_count_deg",
-                    "settle_tol_deg", "settle_rate_dps", "cmd_timeout_s", "feedback_timeout_s"):
+                    "settle_tol_deg", "settle_rate_dps"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
         for key in ("kp", "ki", "kd", "tf_s", "settle_hold_s"):
@@ -92,19 +90,13 @@ class Turntable(Process):
         self.pid.start(self.ref.value, psi)
         self.positioning = bool(getattr(self.dev, "positioning", False))
         self.settled = Settled(p["settle_tol_deg"], p["settle_rate_dps"], p["settle_hold_s"])
-        self.psi, self.heard = psi, time.monotonic()
-        self.safe = "starting"  # held until the first step's checks
-        self.write("table.safe", self.safe)
+        self.psi = psi
+        self.start_guarded("table.safe")
 
     def step(self):
         dt = 1.0 / self.rate_hz  # one period of simulated time per tick, as the tunnel does
-        p = self.p
-        quiet = time.monotonic() - self.heard
-        was = self.safe
-        why = self.guard("table.safe", self.estop(p["cmd_timeout_s"], p["estop_required"]), self.silent("opt.psi_ref", p["cmd_timeout_s"]),
-                         f"no encoder reading for over {p['feedback_timeout_s'] * 1e3:.0f} ms"
-                         if quiet > p["feedback_timeout_s"] else "")
-        if why and not was:
+        why, entered = self.guard_actuator("table.safe", "opt.psi_ref", "no encoder reading")
+        if entered:
             self.ref.hold(self.psi)
             if self.positioning:
                 self.dev.stop()
@@ -112,7 +104,7 @@ class Turntable(Process):
         if psi is None:
             self.dev.stop()
             return
-        self.psi, self.heard = psi, time.monotonic()
+        self.psi = psi
         ref = self.ref.step(None if why else self._psi_ref(), dt)
         out = {}
         if self.positioning:
