@@ -27,24 +27,31 @@ phases:
 """
 
 
+def experiment(tmp_path, matrix: str, twins: str, control: str, extra: str = "") -> str:
+    """The processes (hosts.yaml text) of an experiment on `matrix` (written to tmp_path/tiny.yaml, runs to
+    tmp_path/runs): the `twins`, vision, control with params `control`, the trainer, recorder and optimiser."""
+    (tmp_path / "tiny.yaml").write_text(matrix)
+    runs = tmp_path / "runs"
+    return twins.rstrip(" ") + f"""\
+    vision: {{module: processes.vision}}
+    control: {{module: processes.control, params: {{{control}}}}}
+    {extra}trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
+    recorder: {{module: processes.recorder, params: {{runs_dir: {runs}}}}}
+    optimiser:
+      module: processes.optimiser
+      job: true
+      params: {{matrix: {tmp_path / 'tiny.yaml'}, runs_dir: {runs}}}
+    """
+
+
 def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
-    (tmp_path / "tiny.yaml").write_text(TINY)
     runs = tmp_path / "runs"
     # a balance that drifts fast (0.05 N/s: about 2 N over the run) and a tunnel that stops and starts in
     # a fraction of a second, so that the wind-off zeros (one before every 4 samples) have work to do
     twins = TWINS.replace("drift_per_s: [0.0, 0.0, 0.0]", "drift_per_s: [0.05, 0.05, 0.0]").replace(
         "tunnel: {module: processes.tunnel}", "tunnel: {module: processes.tunnel, params: {tau_s: 0.1}}")
     assert twins != TWINS
-    u = up(twins.rstrip(" ") + f"""\
-    vision: {{module: processes.vision}}
-    control: {{module: processes.control, params: {{stale_s: 0.5}}}}  # slack for a loaded CI machine
-    trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
-    recorder: {{module: processes.recorder, params: {{runs_dir: {runs}}}}}
-    optimiser:
-      module: processes.optimiser
-      job: true
-      params: {{matrix: {tmp_path / 'tiny.yaml'}, runs_dir: {runs}}}
-    """, session="exptest")
+    u = up(experiment(tmp_path, TINY, twins, "stale_s: 0.5"), session="exptest")  # slack for a loaded CI machine
     assert u.proc.wait(timeout=180) == 0, u.output()
     (run,) = [d for d in runs.iterdir() if d.is_dir()]
     samples = [json.loads(line) for line in (run / "samples.jsonl").read_text().splitlines()]

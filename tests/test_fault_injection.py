@@ -22,7 +22,7 @@ from processes.optimiser.domain import Domain
 from processes.optimiser.matrix import parse_matrix
 from processes.optimiser.wander import wander
 from tests.conftest import peer, wait_for
-from tests.test_experiment import TINY
+from tests.test_experiment import TINY, experiment
 from tests.test_rig import TWINS
 
 MATRIX = TINY.replace("wandering: {samples: 8,", "wandering: {samples: 12,")  # a sample or more after each kill
@@ -54,23 +54,13 @@ def _incarnation(bus: Bus, process: str) -> int | None:
 
 def test_every_process_killed_in_turn_and_the_experiment_loses_and_repeats_no_sample(up, tmp_path):
     assert MATRIX != TINY
-    (tmp_path / "tiny.yaml").write_text(MATRIX)
     runs = tmp_path / "runs"
     twins = TWINS.replace("processes.turntable, params: {", "processes.turntable, params: {estop_required: true, ")
     twins = twins.replace("servos: {module: processes.servos}",
                           "servos: {module: processes.servos, params: {estop_required: true}}")
     assert twins.count("estop_required") == 2
-    u = up(twins.rstrip(" ") + f"""\
-    vision: {{module: processes.vision}}
-    control: {{module: processes.control, params: {{stale_s: 0.1}}}}
-    estop: {{module: processes.estop}}
-    trainer: {{module: processes.trainer, params: {{sizes: [20, 30], min_samples: 4}}}}
-    recorder: {{module: processes.recorder, params: {{runs_dir: {runs}}}}}
-    optimiser:
-      module: processes.optimiser
-      job: true
-      params: {{matrix: {tmp_path / 'tiny.yaml'}, runs_dir: {runs}}}
-    """, session="faults")
+    u = up(experiment(tmp_path, MATRIX, twins, "stale_s: 0.1", extra="estop: {module: processes.estop}\n    "),
+           session="faults")
     bus = Bus("faults", "injector", zenoh_settings=peer(load(u.hosts).hosts["localhost"].router),
               inputs=["*.health", "servos.safe", "table.safe", "control.status", "opt.iteration"]).open()
     back, seen, safe = {}, {}, {}
