@@ -124,12 +124,14 @@ class Config:
         the access control; `user` is who connects, `cert` the name of its certificate."""
         extra = dict(self.zenoh_extra)
         sec = self.security
-        needed = [] if sec is None else (["users.txt"] if sec.users else []) + ([f"{cert}.pem"] if sec.tls else [])
+        if sec is None:
+            return {**settings, "extra": extra}
+        needed = (["users.txt"] if sec.users else []) + ([f"{cert}.pem"] if sec.tls else [])
         missing = [n for n in needed if not Path(sec.file(n)).is_file()]
         if missing:
             raise ConfigError(f"{self.path}: security.dir {sec.dir} has no {', '.join(missing)} (make them with "
                               f"`dsim secrets {self.path} -o {sec.dir}`)")
-        if sec is not None and sec.tls:
+        if sec.tls:
             for key in ("listen", "connect"):
                 settings[key] = [e.replace("tcp/", "tls/", 1) for e in settings.get(key, [])]
             tls = "transport/link/tls/"
@@ -138,10 +140,10 @@ class Config:
                           tls + "listen_private_key": sec.file(f"{cert}.key"),
                           tls + "connect_certificate": sec.file(f"{cert}.pem"),
                           tls + "connect_private_key": sec.file(f"{cert}.key")})
-        if sec is not None and sec.users:
+        if sec.users:
             table = Path(sec.file("users.txt"))
             if password is None:
-                known = read_users(table) if table.is_file() else {}
+                known = read_users(table)
                 if user not in known:
                     raise ConfigError(f"{table}: no password for {user!r} (run `dsim secrets {self.path} -o {sec.dir}`,"
                                       " or give the role's password)")
@@ -150,7 +152,7 @@ class Config:
             extra.update({auth + "user": user, auth + "password": password})
             if settings["mode"] != "client":  # who accepts connections checks them
                 extra[auth + "dictionary_file"] = str(table)
-        if sec is not None and sec.acl:
+        if sec.acl:
             extra["access_control"] = access_control(self.session, self.everyone)
         return {**settings, "extra": extra}
 

@@ -77,7 +77,7 @@ class Launcher:
 
     def _start_server(self) -> None:
         modules = sorted({m for c in self.children.values()
-                          for m in (c.conf.cls.__module__, f"{c.conf.cls.__module__.rsplit('.', 1)[0]}.{c.conf.driver}")})
+                          for m in (c.conf.cls.__module__, c.conf.cls.driver_module_name(c.conf.driver))})
         try:
             self.server = ForkServer(str(self.cfg.path), modules, self._env())
         except (RuntimeError, OSError) as exc:

@@ -104,9 +104,13 @@ class Process:
         return (*cls.inputs, *(cls.sim_inputs if driver == "sim" else ()))
 
     @classmethod
-    def driver_module(cls, driver: str):
+    def driver_module_name(cls, driver: str) -> str:
         """The module of `driver` beside the process's own module: processes/<p>/<driver>.py."""
-        return importlib.import_module(f"{cls.__module__.rsplit('.', 1)[0]}.{driver}")
+        return f"{cls.__module__.rsplit('.', 1)[0]}.{driver}"
+
+    @classmethod
+    def driver_module(cls, driver: str):
+        return importlib.import_module(cls.driver_module_name(driver))
 
     @classmethod
     def check_truth(cls) -> None:
