@@ -183,6 +183,7 @@ class Bus:
         self._zenoh_settings = dict(zenoh_settings or {})
         self._log_times: dict[str, float] = {}
         self._want_cache: dict[str, bool] = {}
+        self._queue_all = False  # queue_all(): every update of every input is kept for take()
         self.z: zenoh.Session | None = None
         self._threads: list[threading.Thread] = []
         self._decl: list[Any] = []
@@ -381,8 +382,19 @@ class Bus:
         sample = self.read(name)
         return default if sample is None else sample.value
 
+    def queue_all(self) -> None:
+        """From now on keep every update of every input for take(), states and blobs too, starting with the
+        value each holds now (a recorder's view: it can look at the bus now and then and still see each
+        update, rather than wake on every frame)."""
+        with self._lock:
+            self._queue_all = True
+            for name, s in self._table.items():
+                if name not in self._queues and name not in self.outputs:  # a stream's queue has its samples
+                    self._queues[name] = deque([s], maxlen=self.queue_len)
+
     def take(self, name: str) -> list[Sample]:
-        """Every sample of a stream input received since the last take, oldest first."""
+        """Every sample of a stream input (of any input, after queue_all()) received since the last take,
+        oldest first."""
         if not self._wants(name):
             raise VarError(f"{name} is not an input of {self.process}")
         with self._lock:
@@ -561,7 +573,7 @@ class Bus:
             s = (v, t_ns, seq, incarnation, mono)
             self._table[name] = s
             changed = True
-            if spec.kind == "stream":
+            if spec.kind == "stream" or self._queue_all:
                 q = self._queues.get(name)
                 if q is None:
                     q = self._queues[name] = deque(maxlen=self.queue_len)

@@ -20,7 +20,7 @@ TOP_KEYS = {"session", "sync_period_ms", "zenoh", "security", "hosts"}
 SECURITY_KEYS = {"dir", "tls", "users", "acl"}
 ZENOH_KEYS = {"mode", "multicast", "extra"}
 HOST_KEYS = {"address", "hostnames", "router", "connect", "processes"}
-PROC_KEYS = {"module", "driver", "rate", "spin_us", "job", "restart", "params"}
+PROC_KEYS = {"module", "driver", "rate", "spin_us", "nice", "job", "restart", "params"}
 RESTART_KEYS = {"max", "backoff_s"}
 
 
@@ -37,6 +37,7 @@ class ProcessConf:
     driver: str = "sim"
     rate: float | None = None
     spin_us: float = 0.0
+    nice: int = 0
     job: bool = False
     restart_max: int = 5
     restart_backoff_s: float = 0.2
@@ -230,6 +231,15 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
         errors.append(f"{where}.spin_us: expected a number in 0..1000, got {spin!r}")
     else:
         conf.spin_us = float(spin)
+    nice = raw.get("nice", cls.nice)
+    if not (isinstance(nice, int) and not isinstance(nice, bool) and 0 <= nice <= 19):
+        errors.append(f"{where}.nice: expected an integer in 0..19 (how much lower than the timed loops "
+                      f"its CPU priority is), got {nice!r}")
+    elif nice and cls.commands:
+        errors.append(f"{where}.nice: must be 0 for {raw['module']}: the actuators obey its "
+                      f"{', '.join(cls.commands)} and go to their safe state when it falls silent")
+    else:
+        conf.nice = nice
     job = raw.get("job", False)
     if not isinstance(job, bool):
         errors.append(f"{where}.job: expected true or false, got {job!r}")

@@ -41,7 +41,7 @@ log = logging.getLogger("dsim.recording")
 
 FLUSH_S = 1.0  # longest time a sample stays in an unfinished chunk: what a crash can lose
 CHUNK_BYTES = 1 << 20
-POLL_S = 0.1  # longest wait between two looks at the bus, so that a stop or the duration is seen quickly
+POLL_S = 0.1  # time between two looks at the bus: every update waits in its queue (Bus.queue_all) meanwhile
 DISCOVERY_S = 1.0  # replay: time given to subscribers to discover the replayed processes
 
 
@@ -123,16 +123,16 @@ class _Recorder:
         self.flushed_at = time.monotonic()
 
     def poll(self) -> None:
-        """Write every sample newer than the last one written (the bus holds only the patterns' variables)."""
+        """Write every update since the last poll (the bus holds only the patterns' variables)."""
         for name in self.bus.names():
             spec = self.bus.spec(name)
             if spec is None:
-                continue  # its owner is not known (any more): its stream samples wait in the bus
+                continue  # its owner is not known (any more): its samples wait in the bus
             # read before take: a sample that arrives in between is then in the take, not lost
             latest = self.bus.read(name)
-            samples = self.bus.take(name) if spec.kind == "stream" else []
+            samples = [] if name in self.bus.outputs else self.bus.take(name)  # the recording process's health
             if latest is not None:
-                samples.append(latest)  # the only sample of a state or blob; a snapshot value for a stream
+                samples.append(latest)  # a value the bus held before queue_all, or already taken (dropped below)
             for s in sorted(samples, key=lambda s: (s.incarnation, s.seq)):
                 key = (s.incarnation, s.seq)
                 if key > self.last.get(name, (-1, -1)):  # drops duplicates too
@@ -184,8 +184,10 @@ def record(bus: Bus, path: str, duration: float | None = None, stop: threading.E
     """Record every update of the variables matching `bus.inputs` to an MCAP file at `path`.
 
     Runs for `duration` seconds, or until SIGINT/SIGTERM (Ctrl-C) or `stop` is set; the file is finished
-    cleanly either way. States and blobs are recorded at each new seq seen, streams sample by sample.
-    Returns the number of messages written."""
+    cleanly either way. Every update of every variable is recorded: the bus queues them all (queue_all) and
+    the recorder takes them every POLL_S, instead of waking on each of the session's frames (a thousand or
+    more a second on the rig). Returns the number of messages written."""
+    bus.queue_all()
     recorder = _Recorder(bus, path)
     stop = stop if stop is not None else threading.Event()
     previous = _stop_on_signals(stop)
@@ -195,7 +197,7 @@ def record(bus: Bus, path: str, duration: float | None = None, stop: threading.E
             remaining = POLL_S if deadline is None else min(POLL_S, deadline - time.monotonic())
             if remaining <= 0:
                 break
-            bus.wait_change(remaining)
+            stop.wait(remaining)
             recorder.poll()
         recorder.poll()  # what arrived during the last one
     finally:

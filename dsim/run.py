@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from . import __version__
@@ -36,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if conf.nice:
+        os.nice(conf.nice)  # below the timed loops: a training or a search must not make them miss ticks
     return build(cfg, conf).serve()
 
 

@@ -54,6 +54,10 @@ class Process:
     """
 
     rate: ClassVar[float | None] = None
+    # how much lower its CPU priority is than the timed loops' (hosts.yaml `nice` overrides): heavy
+    # event-driven work (training, recording) sets 10, so it never makes a loop miss ticks. Not a process
+    # with `commands`: its silence would put the actuators in their safe state
+    nice: ClassVar[int] = 0
     outputs: ClassVar[tuple[Var, ...]] = ()
     inputs: ClassVar[tuple[str, ...]] = ()
     # Outputs that actuators obey: while the process runs they are confirmed every CONFIRM_S even when

@@ -82,7 +82,8 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
         assert (run / name).stat().st_size > 0, name
     assert json.loads((run / "summary.json").read_text())["zeros"]["count"] == 4
     assert "## Balance zero (wind-off zeros)" in (run / "report.md").read_text()
-    assert "optimiser: done" in u.output()
+    out = u.output()
+    assert "optimiser: done" in out and " crashed" not in out, out[out.find(" crashed") - 2000:][:6000]  # none died
     recorded = read_recording(str(run / "recording.mcap"))  # moved into the run when the session stopped
     assert len(recorded["opt.sample"]) == taught and len(recorded["balance.F"]) > 1000 * 0.4 * 16
 

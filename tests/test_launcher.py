@@ -43,6 +43,19 @@ def test_a_killed_process_is_restarted(up, args):
     assert (parent(pid_of(u, "tunnel")) == u.proc.pid) == bool(args)
 
 
+def nice_of(pid: int) -> int:
+    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[16])
+
+
+@pytest.mark.parametrize("args", [(), ("--spawn",)])
+def test_each_process_runs_at_its_nice(up, args):
+    u = up(TUNNEL + "trainer: {module: processes.trainer}\nestop: {module: processes.estop, nice: 3}\n", args=args)
+    u.wait_alive(["tunnel", "trainer", "estop"])
+    base = os.getpriority(os.PRIO_PROCESS, 0)  # what the launcher inherits from this test
+    # the class's default (a timed loop 0, the trainer 10) and the hosts file's own
+    assert [nice_of(pid_of(u, n)) - base for n in ("tunnel", "trainer", "estop")] == [0, 10, 3]
+
+
 def test_a_process_that_keeps_crashing_is_given_up(up):
     u = up("""\
         crasher:

@@ -46,6 +46,7 @@ class Recorder(threading.Thread):
         self.stop = threading.Event()
         self.count: int | None = None
         self.error: BaseException | None = None
+        bus.queue_all()  # as record() does first: from here on no update can pass unrecorded
         self.start()
 
     def run(self) -> None:
@@ -150,9 +151,24 @@ def test_record_every_dtype_and_the_mcap_layout(make_bus, tmp_path):
         assert same(got[name][-1][1], final), name
     assert isinstance(got["wave.v"][-1][1], np.ndarray) and got["wave.v"][-1][1].dtype == np.float64
     assert type(got["wave.n"][-1][1]) is int and type(got["wave.b"][-1][1]) is bool
-    ys = [v for _, v in got["wave.y"]]
-    assert ys == sorted(ys) and set(ys) <= {0.0, 1.0, 2.0, 3.0, 4.0, 5.0} and ys[-1] == 5.0
+    assert [v for _, v in got["wave.y"]] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 5.0]  # every update (FINAL's too)
     assert all(t1 <= t2 for (t1, _), (t2, _) in zip(got["wave.s"], got["wave.s"][1:]))
+
+
+def test_every_update_of_a_state_is_recorded_however_seldom_the_recorder_looks(make_bus, tmp_path):
+    wave = make_bus("wave", outputs=[Var("wave.y"), Var("wave.s", kind="stream")])
+    wave.write_many({"wave.y": -1.0, "wave.s": -1.0})
+    wave.end_step()
+    obs = observer(make_bus, ("wave.*",), ["wave.y"])
+    rec = Recorder(obs, tmp_path / "states.mcap")
+    for i in range(300):  # far faster than the recorder's POLL_S: most are overwritten before it looks
+        wave.write_many({"wave.y": float(i), "wave.s": float(i)})
+        wave.flush(force=True)
+    wait_for(lambda: obs.read("wave.y").value == 299.0, 5, what="the last state")
+    rec.result()
+    got = read_recording(str(tmp_path / "states.mcap"))
+    assert [v for _, v in got["wave.y"]] == [-1.0] + [float(i) for i in range(300)]
+    assert [v for _, v in got["wave.s"]][-300:] == [float(i) for i in range(300)]
 
 
 def test_only_matching_variables_are_recorded(make_bus, tmp_path):

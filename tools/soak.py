@@ -7,9 +7,9 @@ its receive latency percentiles, and memory growth.
 Every non-job process of one host runs under `dsim up` on a fresh session (tools/bench_rig.py). After the
 warm-up, every `--interval` seconds each process's health (`<p>.health`: steps, overruns, skipped ticks,
 the latency of the frames it received) and its resident memory (/proc/<pid>/status VmRSS) are read.
-Per process: missed ticks (skipped, never run) and late ones (overruns) as a share of its ticks; the
-median of its rx latency p50 readings and the largest p99; RSS after the warm-up, at the end, and the
-growth between, with the slope of a line through the readings (a leak shows as a steady slope, a
+Per process: missed ticks (skipped, never run) and late ones (overruns) as a share of its ticks; its CPU
+(all threads, % of one core, from /proc/<pid>/stat); the median of its rx latency p50 readings and the
+largest p99; RSS after the warm-up, at the end, and the growth between, with the slope of a line through the readings (a leak shows as a steady slope, a
 one-off allocation does not). Targets (issue 8): < 0.1 % missed ticks, < 10 % memory growth.
 """
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -48,6 +49,15 @@ def rss_kb(pid: int) -> int | None:
     return None
 
 
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process, all its threads (/proc/<pid>/stat utime, stime)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def summarise(readings: list[dict], t: list[float]) -> dict:
     """Per-process figures from the readings ({name: {health..., rss_kb}} at times t)."""
     out = {}
@@ -61,6 +71,7 @@ def summarise(readings: list[dict], t: list[float]) -> dict:
         rss = np.array([h["rss_kb"] for h in hs if h.get("rss_kb")], float)
         tt = np.array([ti for ti, h in zip(t, hs) if h.get("rss_kb")], float)
         timed = bool(b.get("target_hz")) and ticks > 0
+        cpu = [(ti, h["cpu_s"]) for ti, h in zip(t, hs) if h.get("cpu_s") is not None]
         p50 = [h["rx_latency_p50_us"] for h in hs if h.get("rx_latency_p50_us")]
         p99 = [h["rx_latency_p99_us"] for h in hs if h.get("rx_latency_p99_us")]
         out[n] = {
@@ -69,6 +80,8 @@ def summarise(readings: list[dict], t: list[float]) -> dict:
             "late_pct": round(100.0 * late / ticks, 4) if timed else None,
             "rx_latency_p50_us_median": round(float(np.median(p50)), 1) if p50 else None,
             "rx_latency_p99_us_max": round(float(np.max(p99)), 1) if p99 else None,
+            "cpu_pct": round(100.0 * (cpu[-1][1] - cpu[0][1]) / (cpu[-1][0] - cpu[0][0]), 1)
+            if len(cpu) > 1 and cpu[-1][0] > cpu[0][0] else None,
             "rss_mb_start": round(rss[0] / 1024, 1) if len(rss) else None,
             "rss_mb_end": round(rss[-1] / 1024, 1) if len(rss) else None,
             "rss_growth_pct": round(100.0 * (rss[-1] / rss[0] - 1), 2) if len(rss) else None,
@@ -98,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         end = t0 + 60.0 * a.minutes
         while True:
             now = time.monotonic()
-            readings.append({n: {**health(bus, n), "rss_kb": rss_kb(pids[n]) if n in pids else None}
+            readings.append({n: {**health(bus, n), "rss_kb": rss_kb(pids[n]) if n in pids else None,
+                                 "cpu_s": cpu_s(pids[n]) if n in pids else None}
                              for n in names})
             t.append(now - t0)
             if now >= end:
@@ -108,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     procs = summarise(readings, t)
     timed = [p for p in procs.values() if p["missed_pct"] is not None]
     grown = [p for p in procs.values() if p["rss_growth_pct"] is not None]
-    report = {"minutes": round(t[-1] / 60, 2), "readings": len(readings), "processes": procs,
+    report = {"minutes": round(t[-1] / 60, 2), "readings": len(readings),
+              "cpu_cores": round(sum(p["cpu_pct"] or 0.0 for p in procs.values()) / 100, 2), "processes": procs,
               "targets": {"missed_lt_0.1pct": all(p["missed_pct"] < 0.1 for p in timed),
                           "memory_growth_lt_10pct": all(p["rss_growth_pct"] < 10 for p in grown)}}
     print(json.dumps(report, indent=1))

@@ -32,6 +32,7 @@ def part(run_dir: Path) -> Path:
 
 class Recorder(Process):
     rate = None
+    nice = 10  # below the timed loops of the rig (dsim.runtime.Process.nice)
     inputs = ("opt.*", "trainer.rmse", "trainer.trained_on", "trainer.figures", "table.psi", "table.target",
               "table.settled", "balance.F", "tunnel.*", "vision.z", "control.theta_cmd", "control.status",
               "control.settled")

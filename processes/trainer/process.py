@@ -31,6 +31,7 @@ from .blob import pack_model
 
 class Trainer(Process):
     rate = None
+    nice = 10  # below the timed loops of the rig (dsim.runtime.Process.nice)
     inputs = ("opt.sample", "opt.run_dir")
     params = {
         "sizes": [500, 940],  # neurons of the CL and CD networks (paper §VI-B)

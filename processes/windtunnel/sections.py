@@ -20,17 +20,23 @@ class TableError(ValueError):
     """The section table is missing, malformed or does not match the plant's parameters."""
 
 
+# Catmull–Rom weights of the points i-1, i, i+1, i+2 as polynomials in t: [t³, t², t, 1] @ _CR, and of
+# their derivative: [t², t, 1] @ _DCR
+_CR = 0.5 * np.array([[-1.0, 3.0, -3.0, 1.0], [2.0, -5.0, 4.0, -1.0], [-1.0, 0.0, 1.0, 0.0], [0.0, 2.0, 0.0, 0.0]])
+_DCR = 0.5 * np.array([[-3.0, 9.0, -9.0, 3.0], [4.0, -10.0, 8.0, -2.0], [-1.0, 0.0, 1.0, 0.0]])
+_POWERS = np.array([3.0, 2.0, 1.0, 0.0])
+_FOUR = np.arange(4)
+
+
 def _catmull_rom(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weights (…, 4) of the points i-1, i, i+1, i+2 and of their derivative, for t in [0, 1]."""
-    t2, t3 = t * t, t * t * t
-    w = np.stack([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2], axis=-1) * 0.5
-    dw = np.stack([-3 * t2 + 4 * t - 1, 9 * t2 - 10 * t, -9 * t2 + 8 * t + 1, 3 * t2 - 2 * t], axis=-1) * 0.5
-    return w, dw
+    T = np.asarray(t, float)[..., None] ** _POWERS
+    return T @ _CR, T[..., 1:] @ _DCR
 
 
 def _locate(grid0: float, step: float, n: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cell index i (into the grid padded by one node each side) and fraction t of uniform-grid queries."""
-    s = np.clip((np.asarray(x, float) - grid0) / step, 0.0, n - 1.0)
+    s = np.minimum(np.maximum((np.asarray(x, float) - grid0) / step, 0.0), n - 1.0)  # np.clip costs twice this
     i = np.minimum(s.astype(np.intp), n - 2)
     return i, s - i  # padded nodes i..i+3 hold the original nodes i-1..i+2
 
@@ -70,32 +76,38 @@ def _jig_delta(alpha: np.ndarray, z: np.ndarray, cl: np.ndarray, cd: np.ndarray)
 
 @dataclass(frozen=True)
 class StationCurves:
-    """cl, cd, cm over the alpha grid for each station's fixed z/c and Re (the Newton loop's view)."""
+    """cl, cd, cm of each station, at its own fixed z/c and Re, as functions of its effective angle.
+
+    The z/c and Re neighbours and weights of every station are fixed here; each call gathers only the
+    4 × 4 × 2 table nodes around each station's angle (the Newton loop calls it a few times per solve,
+    far cheaper than contracting the whole alpha axis for every new shape)."""
 
     alpha0: float
     step: float
     n: int
-    cl: np.ndarray  # (stations, n + 2), padded
-    cd: np.ndarray
-    cm: np.ndarray
+    stride: int  # flat distance between neighbouring (padded) alpha nodes
+    base: np.ndarray  # (N, 4, 2) flat offsets of each station's z/c (Catmull–Rom) and Re (linear) nodes
+    weights: np.ndarray  # (N, 4, 2) their weights
+    cl: np.ndarray  # the padded cl table, flat
+    cdm: np.ndarray  # (2, flat) the padded cd and cm tables
 
-    def _weights(self, alpha_eff: np.ndarray):
+    def _alpha(self, table: np.ndarray, alpha_eff: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Table values (…, N, 4) at the four alpha nodes around each station's angle, and their weights."""
         i, t = _locate(self.alpha0, self.step, self.n, alpha_eff)
+        idx = (i[:, None] + _FOUR)[:, :, None, None] * self.stride + self.base[:, None]  # (N, 4, 4, 2)
         w, dw = _catmull_rom(t)
-        idx = i[:, None] + np.arange(4)
-        rows = np.arange(len(i))[:, None]
-        return rows, idx, w, dw
+        return np.einsum("...nazr,nzr->...na", table[..., idx], self.weights), w, dw
 
     def lift(self, alpha_eff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """cl and dcl/dalpha (per degree) at each station's effective angle."""
-        rows, idx, w, dw = self._weights(alpha_eff)
-        p = self.cl[rows, idx]
-        return np.sum(w * p, axis=1), np.sum(dw * p, axis=1) / self.step
+        p, w, dw = self._alpha(self.cl, alpha_eff)
+        return np.einsum("na,na->n", w, p), np.einsum("na,na->n", dw, p) / self.step
 
     def drag_moment(self, alpha_eff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Profile cd and cm (about c/4) at each station's effective angle."""
-        rows, idx, w, _ = self._weights(alpha_eff)
-        return np.sum(w * self.cd[rows, idx], axis=1), np.sum(w * self.cm[rows, idx], axis=1)
+        p, w, _ = self._alpha(self.cdm, alpha_eff)
+        cd, cm = np.einsum("na,kna->kn", w, p)
+        return cd, cm
 
 
 class SectionTable:
@@ -125,15 +137,17 @@ class SectionTable:
             raise TableError(f"{path}: cl, cd, cm must have shape (alpha, z/c, Re)")
         self.raw = {"cl": cl, "cd": cd, "cm": cm}
         cd = cd + (morph_drag_scale - 1.0) * _jig_delta(self.alpha, self.z, cl, cd)
-        # pad alpha (axis 0) and z (axis 1) for Catmull–Rom edge cells
-        self._t = {k: _pad_linear(_pad_linear(v, 0), 1) for k, v in (("cl", cl), ("cd", cd), ("cm", cm))}
+        # pad alpha (axis 0) and z (axis 1) for Catmull–Rom edge cells; flat, for the gathers of StationCurves
+        padded = [_pad_linear(_pad_linear(v, 0), 1) for v in (cl, cd, cm)]
+        self._shape = padded[0].shape
+        self._cl, self._cdm = padded[0].ravel(), np.stack([padded[1].ravel(), padded[2].ravel()])
 
     @property
     def x_morph(self) -> float:
         return float(self.meta["x_morph"])
 
     def stations(self, z_over_c: np.ndarray, re: np.ndarray) -> StationCurves:
-        """Contract the z/c and Re axes for each station: curves over alpha only."""
+        """Each station's z/c and Re neighbours and weights: the curves over alpha that the Newton loop reads."""
         iz, tz = _locate(self.z[0], self.dz, len(self.z), z_over_c)
         wz, _ = _catmull_rom(tz)  # (N, 4)
         # the table's lowest Re below it (a wind-off zero has Re 0, and log 0 would warn)
@@ -141,14 +155,11 @@ class SectionTable:
         lr = np.minimum(lr, self.log_re[-1])
         ir = np.clip(np.searchsorted(self.log_re, lr) - 1, 0, len(self.re) - 2)
         tr = (lr - self.log_re[ir]) / (self.log_re[ir + 1] - self.log_re[ir])
-        zi = iz[:, None] + np.arange(4)  # padded z nodes
-        out = {}
-        for k, t in self._t.items():
-            lo = t[:, zi, ir[:, None]]  # (alpha+2, N, 4)
-            hi = t[:, zi, ir[:, None] + 1]
-            v = (1 - tr)[None, :, None] * lo + tr[None, :, None] * hi
-            out[k] = np.einsum("anj,nj->na", v, wz)
-        return StationCurves(float(self.alpha[0]), self.da, len(self.alpha), out["cl"], out["cd"], out["cm"])
+        _, nz, nr = self._shape
+        base = (iz[:, None] + _FOUR)[:, :, None] * nr + (ir[:, None] + np.arange(2))[:, None, :]
+        weights = wz[:, :, None] * np.stack([1.0 - tr, tr], axis=-1)[:, None, :]
+        return StationCurves(float(self.alpha[0]), self.da, len(self.alpha), nz * nr, base, weights,
+                             self._cl, self._cdm)
 
     def section(self, alpha_eff, z_over_c, re):
         """cl, cd, cm at points (alpha_eff, z/c, Re) — broadcasting arrays; for tests and tools."""
