@@ -128,3 +128,34 @@ def test_two_optimisers_agree_on_the_reference_optimum(plant):
     assert np.max(np.abs(a.z)) <= 10 + 1e-6 and np.max(np.abs(b.z)) <= 10 + 1e-6
     assert a.CD == pytest.approx(b.CD, rel=5e-3)
     assert a.CD < plant.trim(0.8, np.zeros(12)).CD  # morphing pays
+
+
+def test_the_twins_solver_thread_gives_the_newest_conditions_solution_and_says_when_there_is_none(plant):
+    from processes.windtunnel.liftingline import LiftingLineError
+    from processes.windtunnel.sim import Solver
+    from tests.conftest import wait_for
+
+    z = np.linspace(-4.0, 6.0, 12)
+    solver = Solver(Plant())
+    try:
+        for alpha in (1.0, 2.0, 3.0):  # asked faster than solved: the newest one is what it ends on
+            solver.ask(alpha, z, 15.0, 1.225)
+        expected = plant.evaluate(3.0, z)
+        wait_for(lambda: solver.result is not None and solver.result[0] == pytest.approx(expected.CL, abs=1e-9),
+                 5, what="the solution at alpha 3")
+        assert solver.result == pytest.approx([expected.CL, expected.CD, expected.Cm], abs=1e-9)
+        assert solver.error == ""
+    finally:
+        solver.close()
+
+    class Folded:  # a plant with no solution at this condition (a fold past stall)
+        def evaluate(self, *condition):
+            raise LiftingLineError("Newton stalled")
+
+    solver = Solver(Folded())
+    try:
+        solver.ask(18.0, z, 15.0, 1.225)
+        wait_for(lambda: solver.error, 5, what="the solver's error")
+        assert solver.error.startswith("no aerodynamics at alpha 18.00 deg") and solver.result is None
+    finally:
+        solver.close()

@@ -59,7 +59,8 @@ def tree_cpu_s(root: int) -> float:
 
 
 def rig_hosts(src: Path, dst: Path, host: str | None) -> list[str]:
-    """A copy of the hosts file with only the chosen host's non-job processes, on a fresh session/port."""
+    """A copy of the hosts file with only the chosen host's non-job processes, on a fresh session/port;
+    a recorder records beside it (a temporary folder), not into the project's runs/."""
     raw = yaml.safe_load(src.read_text())
     cfg = load(src)
     h = cfg.host(host)
@@ -68,6 +69,9 @@ def rig_hosts(src: Path, dst: Path, host: str | None) -> list[str]:
     hraw["router"] = f"tcp/127.0.0.1:{free_port()}"
     hraw["address"] = "127.0.0.1"
     hraw["processes"] = {k: v for k, v in hraw["processes"].items() if not (v or {}).get("job")}
+    for name, conf in hraw["processes"].items():  # with no optimiser, a recorder records into its runs_dir
+        if cfg.process(name).module == "processes.recorder":
+            conf.setdefault("params", {})["runs_dir"] = str(dst.parent / "runs")  # a module: conf is a mapping
     raw["hosts"] = {h.name: hraw}
     dst.write_text(yaml.safe_dump(raw, sort_keys=False))
     return list(hraw["processes"])

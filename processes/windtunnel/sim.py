@@ -3,11 +3,17 @@
 Reads the servos' and the turntable's truth (`truth.z`, `truth.alpha`) and the free stream; writes the
 true coefficients and forces (`truth.CL`, `truth.CD`, `truth.lift`, `truth.drag`, `truth.moment`) that
 the balance twin measures. Simulation only: every variable it touches is ground truth.
+
+The lifting line is solved on a thread of its own (`Solver`), never in the 100 Hz tick: a new shape's
+solve takes 0.5-2 ms, more on a loaded machine, and the tick must not wait for it. Each tick asks for
+the newest condition and lags towards the newest solution; that it is a few ms late does not matter
+beside the flow's own 0.3 s settling.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 
@@ -20,6 +26,47 @@ ALPHA_TOL_DEG = 1e-3  # ΔCL ~ 1e-4: a hundredth of a 40 s average's scatter
 Z_TOL_MM = 0.01  # ΔCL ~ 5e-4: an eighth of a 40 s average's scatter, and well above the jitter of a servo under control
 _PLANT = {f.name: f.default for f in dataclasses.fields(PlantParams)
           if f.name not in ("table", "dCD0", "dk", "calib_V", "calib_rho")}
+
+
+class Solver:
+    """The plant's evaluations on a thread: `ask` the newest condition, read the newest `result`."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.result: np.ndarray | None = None  # [CL, CD, Cm] of the last condition solved
+        self.error = ""  # why the last condition has no solution ('' when it had one)
+        self._asked: tuple | None = None
+        self._wake = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="windtunnel-solver", daemon=True)
+        self._thread.start()
+
+    def ask(self, alpha: float, z: np.ndarray, V: float, rho: float) -> None:
+        """Solve this condition next (replacing one not yet begun: only the newest matters)."""
+        with self._wake:
+            self._asked = (alpha, np.array(z, float), V, rho)
+            self._wake.notify()
+
+    def close(self) -> None:
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._wake:
+                self._wake.wait_for(lambda: self._asked is not None or self._closed)
+                if self._closed:
+                    return
+                asked, self._asked = self._asked, None
+            try:
+                r = self.plant.evaluate(*asked)
+                self.result, self.error = np.array([r.CL, r.CD, r.Cm]), ""
+            except LiftingLineError as exc:
+                # deep in stall with a morphed shape the lifting line has no solution (a fold of its
+                # branch): the forces keep their last value, and it is said, rather than the twin dying
+                self.error = f"no aerodynamics at alpha {asked[0]:.2f} deg with this shape: {exc}"
 
 
 class WindTunnel(Process):
@@ -59,11 +106,14 @@ class WindTunnel(Process):
 
     def setup(self):
         self.plant = Plant(self.plant_params(self.p))
+        self.solver = Solver(self.plant)
         self.rng = np.random.default_rng(self.p["seed"])
         self.coef = None  # lagged [CL, CD, Cm]
         self.gust = np.zeros(2)
-        self._key = None
-        self._target = None
+        self._key = None  # the condition last asked of the solver
+
+    def teardown(self):
+        self.solver.close()
 
     def step(self):
         dt = 1.0 / self.rate_hz
@@ -73,17 +123,15 @@ class WindTunnel(Process):
         if z is None or alpha is None or V is None or rho is None:
             return  # waiting for the servos, the table and the tunnel
         if self._changed(z, alpha, V, rho):
-            try:
-                r = self.plant.evaluate(alpha, z, V, rho)
-                self._key, self._target = (np.array(z, float), alpha, V, rho), np.array([r.CL, r.CD, r.Cm])
-            except LiftingLineError as exc:
-                # deep in stall with a morphed shape the lifting line has no solution (a fold of its
-                # branch): the forces keep their last value, and it is said, rather than the twin dying
-                self.last_error = f"no aerodynamics at alpha {alpha:.2f} deg with this shape: {exc}"
-                if self._target is None:
-                    return
+            self._key = (np.array(z, float), alpha, V, rho)
+            self.solver.ask(alpha, z, V, rho)
+        if self.solver.error:
+            self.last_error = self.solver.error
+        target = self.solver.result
+        if target is None:
+            return  # the first solution is not there yet
         lag = 1.0 - np.exp(-dt / self.p["tau_s"]) if self.p["tau_s"] > 0 else 1.0
-        self.coef = self._target.copy() if self.coef is None else self.coef + lag * (self._target - self.coef)
+        self.coef = target.copy() if self.coef is None else self.coef + lag * (target - self.coef)
         a = np.exp(-dt / self.p["unsteady_tau_s"]) if self.p["unsteady_tau_s"] > 0 else 0.0
         self.gust = a * self.gust + np.sqrt(1 - a * a) * self.rng.standard_normal(2)
         CL, CD = self.coef[:2] * (1.0 + self.p["unsteady"] * self.gust)
