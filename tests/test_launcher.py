@@ -49,11 +49,11 @@ def nice_of(pid: int) -> int:
 
 @pytest.mark.parametrize("args", [(), ("--spawn",)])
 def test_each_process_runs_at_its_nice(up, args):
-    u = up(TUNNEL + "trainer: {module: processes.trainer}\nestop: {module: processes.estop, nice: 3}\n", args=args)
-    u.wait_alive(["tunnel", "trainer", "estop"])
+    u = up(TUNNEL + "trainer: {module: processes.trainer}\nwave: {module: processes.demo.wave, nice: 3}\n", args=args)
+    u.wait_alive(["tunnel", "trainer", "wave"])
     base = os.getpriority(os.PRIO_PROCESS, 0)  # what the launcher inherits from this test
     # the class's default (a timed loop 0, the trainer 10) and the hosts file's own
-    assert [nice_of(pid_of(u, n)) - base for n in ("tunnel", "trainer", "estop")] == [0, 10, 3]
+    assert [nice_of(pid_of(u, n)) - base for n in ("tunnel", "trainer", "wave")] == [0, 10, 3]
 
 
 def test_a_process_that_keeps_crashing_is_given_up(up):
