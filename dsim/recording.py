@@ -128,11 +128,11 @@ class _Recorder:
             spec = self.bus.spec(name)
             if spec is None:
                 continue  # its owner is not known (any more): its samples wait in the bus
-            # read before take: a sample that arrives in between is then in the take, not lost
-            latest = self.bus.read(name)
-            samples = [] if name in self.bus.outputs else self.bus.take(name)  # the recording process's health
-            if latest is not None:
-                samples.append(latest)  # a value the bus held before queue_all, or already taken (dropped below)
+            if name in self.bus.outputs:  # the recording process's own health: its latest value
+                latest = self.bus.read(name)
+                samples = [] if latest is None else [latest]
+            else:  # every update since the last poll, the value held at queue_all() first
+                samples = self.bus.take(name)
             for s in sorted(samples, key=lambda s: (s.incarnation, s.seq)):
                 key = (s.incarnation, s.seq)
                 if key > self.last.get(name, (-1, -1)):  # drops duplicates too

@@ -26,8 +26,13 @@ def pid_of(up, name: str) -> int:
     return procs[name]["pid"] if name in procs else -1
 
 
+def stat(pid: int) -> list[str]:
+    """/proc/<pid>/stat after the command name: state, ppid (1), ..., nice (16)."""
+    return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+
+
 def parent(pid: int) -> int:
-    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+    return int(stat(pid)[1])
 
 
 @pytest.mark.parametrize("args", [(), ("--spawn",)])
@@ -44,7 +49,7 @@ def test_a_killed_process_is_restarted(up, args):
 
 
 def nice_of(pid: int) -> int:
-    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[16])
+    return int(stat(pid)[16])
 
 
 @pytest.mark.parametrize("args", [(), ("--spawn",)])

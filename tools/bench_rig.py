@@ -40,14 +40,27 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def stat_fields(pid: int) -> list[str] | None:
+    """/proc/<pid>/stat after the command name (state, ppid, ..., utime at 11, stime at 12); None if gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process, all its threads; None if it is gone."""
+    f = stat_fields(pid)
+    return None if f is None else (int(f[11]) + int(f[12])) / CLK
+
+
 def tree_cpu_s(root: int) -> float:
     """User + system CPU seconds of `root` and all its descendants (from /proc)."""
     parent, cpu = {}, {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
-            try:
-                f = (d / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
+            f = stat_fields(int(d.name))
+            if f is None:
                 continue
             parent[int(d.name)], cpu[int(d.name)] = int(f[1]), (int(f[11]) + int(f[12])) / CLK
     keep, todo = set(), [root]

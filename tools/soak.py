@@ -9,15 +9,15 @@ warm-up, every `--interval` seconds each process's health (`<p>.health`: steps, 
 the latency of the frames it received) and its resident memory (/proc/<pid>/status VmRSS) are read.
 Per process: missed ticks (skipped, never run) and late ones (overruns) as a share of its ticks; its CPU
 (all threads, % of one core, from /proc/<pid>/stat); the median of its rx latency p50 readings and the
-largest p99; RSS after the warm-up, at the end, and the growth between, with the slope of a line through the readings (a leak shows as a steady slope, a
-one-off allocation does not). Targets (issue 8): < 0.1 % missed ticks, < 10 % memory growth.
+largest p99; RSS after the warm-up, at the end, and the growth between, with the slope of a line through
+the readings (a leak shows as a steady slope, a one-off allocation does not). Targets (issue 8): < 0.1 %
+missed ticks, < 10 % memory growth.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from bench_rig import running_rig  # noqa: E402
+from bench_rig import cpu_s, running_rig  # noqa: E402
 
 from dsim.cli import health  # noqa: E402
 
@@ -47,15 +47,6 @@ def rss_kb(pid: int) -> int | None:
     except OSError:
         pass
     return None
-
-
-def cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of a process, all its threads (/proc/<pid>/stat utime, stime)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def summarise(readings: list[dict], t: list[float]) -> dict:
