@@ -75,10 +75,14 @@ def test_silent_commands_hold_the_servos_and_stop_the_table_within_150_ms(up):
             assert s.t_ns - sent <= LIMIT_NS, f"{owner} took {(s.t_ns - sent) / 1e6:.0f} ms to its safe state"
             wait_for(lambda owner=owner, var=var: (h := json.loads(bus.value(f"{owner}.health") or "{}"))
                      .get("state") == "safe" and h["last_error"] == bus.value(var), 5, what=f"{owner}'s health")
-        # held where they were: the servos partway through their move, the table partway through its ramp
-        theta = bus.read("servos.theta")
-        later = wait_for(lambda: (s := bus.read("servos.theta")).seq >= theta.seq + 20 and s, 5, what="20 ticks")
-        assert np.allclose(later.value, theta.value, atol=0.05) and np.all(later.value < 20.0)  # settling only
+        # held where they were: the servos settle partway through their move (the hold reaches them a
+        # command delay late, so they overshoot it and come back), the table partway through its ramp
+        def still():
+            theta = bus.read("servos.theta")
+            later = wait_for(lambda: (s := bus.read("servos.theta")).seq >= theta.seq + 20 and s, 5, what="20 ticks")
+            return np.allclose(later.value, theta.value, atol=0.01) and later
+        held = wait_for(still, 5, what="the servos holding still")
+        assert np.all(held.value < 20.0) and np.all(held.value > -20.0)
         target = bus.value("table.target")
         assert 0.0 < target < 2.0 and abs(wait_for(lambda: bus.read("table.psi"), 5).value - target) < 0.5
         # the commands back: both follow again
