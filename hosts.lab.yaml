@@ -26,6 +26,8 @@ hosts:
           stream_channels: [1, 2, 3, 4, 5, 6]
           # from the balance's calibration certificate: [Fx, Fy, Mz] (N, N, N m) per mV/V of each bridge
           stream_calibration: [[100.0, 0, 0, 0, 0, 0], [0, 100.0, 0, 0, 0, 0], [0, 0, 10.0, 0, 0, 0]]
+          # bridges on an NI DAQ instead: driver: daqmx, daqmx_channels: Dev1/ai0:5 (and daqmx_grpc:
+          # "host:port" when the DAQ sits in another PC running NI gRPC Device Server)
       turntable:             # positioning drive on RS-232 (processes/turntable/ascii_protocol.py)
         module: processes.turntable
         driver: rs232

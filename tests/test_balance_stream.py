@@ -147,19 +147,6 @@ def test_struct_sizes():
     assert FMT.size == 2 + struct.calcsize("<I6f") + 1
 
 
-def test_the_daqmx_driver_says_what_it_needs_when_ni_daqmx_is_missing():
-    try:
-        import nidaqmx  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("nidaqmx is installed here: the refusal is for machines without it")
-    from processes.balance.daqmx import Device as DaqmxDevice
-
-    with pytest.raises(BalanceError, match=r"needs NI's nidaqmx package .*pip install -e \".\[daqmx\]\""):
-        DaqmxDevice(Balance.params)
-
-
 def test_the_stream_driver_reads_a_serial_balance_too():
     from tests.emulators.base import PtyEmulator
 

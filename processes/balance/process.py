@@ -18,6 +18,7 @@ import time
 from dsim import Process, Var
 
 from .daqmx import PARAMS as DAQMX_PARAMS
+from .daqmx import check_params as check_daqmx
 from .noise import ChannelNoise
 from .stream import PARAMS as STREAM_PARAMS
 from .stream import BalanceError, frame_format
@@ -69,6 +70,7 @@ class Balance(Process):
         if not p["q_ref_pa"] > 0:
             raise ValueError(f"q_ref_pa = {p['q_ref_pa']} must be > 0")
         frame_format(p)
+        check_daqmx(p)
 
     def setup(self):
         from .sim import SimBalance
