@@ -5,7 +5,9 @@ process on this driver in a launched host, with its fault state and recovery."""
 
 from __future__ import annotations
 
+import socket
 import sys
+import threading
 import time
 
 import numpy as np
@@ -118,6 +120,31 @@ def test_a_lost_or_absent_server_is_named():
         dev.close()
     with pytest.raises(BalanceError, match=f"refused the task on Dev1/ai0:5 .*{address}.*UNAVAILABLE"):
         Device({**Balance.params, "daqmx_grpc": address})
+
+
+def test_a_server_that_hangs_or_answers_garbage_is_named_within_the_timeout(daq):
+    dev = Device(params(daq))
+    try:
+        collect(dev, 1)
+        daq.hung = True
+        t0 = time.monotonic()
+        with pytest.raises(BalanceError, match="NI-DAQmx read on .* failed: .*DEADLINE_EXCEEDED"):
+            dev.samples(5)
+        assert time.monotonic() - t0 < 0.3 + 0.5  # every call's deadline is stream_timeout_s
+        daq.hung = False
+        collect(dev, 1)
+    finally:
+        dev.close()
+    for answer in (b"", b"\x17\x03\x01junk" * 40):  # a port that takes the connection: silent, or garbage
+        with socket.create_server(("127.0.0.1", 0)) as srv:
+            port = srv.getsockname()[1]
+            threading.Thread(target=lambda: [c.sendall(answer) for c, _ in iter(srv.accept, None)] if answer
+                             else [c.recv(1 << 16) for c, _ in iter(srv.accept, None)], daemon=True).start()
+            t0 = time.monotonic()
+            with pytest.raises(BalanceError, match=f"refused the task on Dev1/ai0:5 .*127.0.0.1:{port}.*"
+                                                   "(DEADLINE_EXCEEDED|UNAVAILABLE)"):
+                Device({**Balance.params, "daqmx_grpc": f"127.0.0.1:{port}", "stream_timeout_s": 0.3})
+            assert time.monotonic() - t0 < 5 * 0.3 + 0.5  # a handful of calls, each within its deadline
 
 
 def test_without_a_server_the_driver_asks_for_ni_daqmx_on_this_pc():

@@ -14,6 +14,7 @@ tests/emulators/daqmx.py, which speaks the gRPC server's protocol.
 
 from __future__ import annotations
 
+import collections
 import time
 from typing import Any
 
@@ -25,6 +26,24 @@ from .wire import calibrate
 PARAMS = {"daqmx_channels": "Dev1/ai0:5", "daqmx_range_v": 10.0, "daqmx_buffer_s": 10.0,
           "daqmx_grpc": "",  # host:port of the NI gRPC Device Server that has the DAQ; '' = NI-DAQmx here
           "daqmx_task": "balance"}
+
+
+def _channel_with_deadline(grpc: Any, address: str, timeout_s: float) -> Any:
+    """A gRPC channel on which every call without a deadline of its own (nidaqmx sets none) gets timeout_s:
+    a server that takes the connection and then says nothing is silence, not a hang. (A default timeout in
+    the channel's service config would do, but grpcio 1.86 failed every call at once with one under 2 s.)"""
+    fields = ("method", "timeout", "metadata", "credentials", "wait_for_ready", "compression")
+
+    class Details(collections.namedtuple("Details", fields), grpc.ClientCallDetails):
+        pass
+
+    class Deadline(grpc.UnaryUnaryClientInterceptor):
+        def intercept_unary_unary(self, continuation, details, request):
+            if details.timeout is None:
+                details = Details(*(timeout_s if f == "timeout" else getattr(details, f, None) for f in fields))
+            return continuation(details, request)
+
+    return grpc.intercept_channel(grpc.insecure_channel(address), Deadline())
 
 
 def check_params(p: dict[str, Any]) -> None:
@@ -60,7 +79,7 @@ class Device:
         self._errors = nidaqmx.errors.Error  # DaqError, and a missing runtime or a lost server (RpcError)
         self._where = f"{p['daqmx_channels']}" + (f" (NI gRPC Device Server {remote})" if remote else "")
         fs, v = float(p["fs_hz"]), float(p["daqmx_range_v"])
-        self._channel = grpc.insecure_channel(remote) if remote else None
+        self._channel = _channel_with_deadline(grpc, remote, self.timeout_s) if remote else None
         options = nidaqmx.GrpcSessionOptions(self._channel, p["daqmx_task"]) if remote else None
         self.task = None
         try:

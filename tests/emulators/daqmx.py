@@ -7,8 +7,9 @@ GetErrorString. Refusals carry NI-DAQmx error codes as the real server does (the
 metadata, or a read's status).
 
 `volts` is what every channel reads (one value per channel, from ai0); what a test can make go wrong:
-`silent` (the sample clock stops: no new samples), `read_error` (an NI-DAQmx error code every read
-returns), and a buffer overrun when the reader falls behind by more than the task's buffer.
+`silent` (the sample clock stops: no new samples), `hung` (reads get no answer: the server took the call
+and says nothing), `read_error` (an NI-DAQmx error code every read returns), and a buffer overrun when the
+reader falls behind by more than the task's buffer.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ class Task:
 class DaqmxServer(pb_grpc.NiDAQmxServicer):
     def __init__(self) -> None:
         self.volts = [0.0] * N_AI
-        self.silent = False
+        self.silent = self.hung = False
         self.read_error = 0
         self.reads = 0
         self.tasks: dict[int, Task] = {}
@@ -152,7 +153,12 @@ class DaqmxServer(pb_grpc.NiDAQmxServicer):
         del self.tasks[request.task.id]
         return pb.ClearTaskResponse()
 
+    def _hang(self, context: grpc.ServicerContext) -> None:
+        while self.hung and context.is_active():  # until the caller gives up or the server answers again
+            time.sleep(0.005)
+
     def GetReadAttributeUInt32(self, request, context):
+        self._hang(context)
         task = self._task(request.task, context)
         if request.attribute_raw == READ_NUM_CHANS:
             return pb.GetReadAttributeUInt32Response(value=len(task.channels))
@@ -163,6 +169,7 @@ class DaqmxServer(pb_grpc.NiDAQmxServicer):
         return pb.GetReadAttributeUInt32Response(value=task.available)
 
     def ReadAnalogF64(self, request, context):
+        self._hang(context)
         task = self._task(request.task, context)
         self.reads += 1
         if self.read_error:
