@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from dsim.bus import Bus
 from dsim.config import load
 from processes.balance import PROCESS as Balance
-from processes.balance.stream import BalanceError, Device
+from processes.balance.stream import BalanceError, Device, frame_format
 from processes.balance.wire import FrameFormat, FrameParser, calibrate
 from tests.conftest import fault_and_recovery, peer, wait_for
 from tests.emulators.balance import StreamingBalance
@@ -166,6 +166,58 @@ def test_the_stream_driver_reads_a_serial_balance_too():
             assert dev.parser.garbage == 2 and dev.parser.lost == 0
         finally:
             dev.close()
+
+
+def test_a_serial_balance_that_falls_silent_sends_bad_frames_or_is_unplugged_is_named(tmp_path):
+    from tests.emulators.base import PtyEmulator
+
+    class SerialBalance(PtyEmulator):
+        def on_bytes(self, data: bytes) -> None:  # it only talks
+            pass
+
+    link = tmp_path / "usb-balance"  # what a udev by-id rule gives: the adapter's name, whatever its ttyUSB
+    first = SerialBalance().__enter__()
+    link.symlink_to(first.port)
+    dev = Device(params(stream_source=str(link)))
+    try:
+        first.write(frame(0, [0.1, 0.2, 0.3, 0, 0, 0]))
+        wait_for(lambda: dev.samples(5).size, 5, what="the first frame")
+        with pytest.raises(BalanceError, match=f"no balance frame from {link} for"):  # silent
+            wait_for(lambda: dev.samples(5) is None, 5, what="the timeout")
+        bad = bytearray(frame(1, [0.4, 0.5, 0.6, 0, 0, 0]))
+        bad[-1] ^= 0xFF
+        first.write(bytes(bad) + frame(3, [0.4, 0.5, 0.6, 0, 0, 0]))  # 1 bad, then 2 missing (1 and 2)
+        got = wait_for(lambda: (b := quiet(dev)).size and [b], 5, what="the good frame")[0]
+        assert got == pytest.approx(np.array([[40.0, 50.0, 6.0]]), abs=1e-4)
+        assert (dev.parser.bad, dev.parser.lost) == (1, 2) and "1 bad checksums" in dev.problems()
+        first.__exit__(None, None, None)  # unplugged
+        with pytest.raises(BalanceError, match=f"lost {link}: "):
+            wait_for(lambda: dev.samples(5) is None, 5, what="the lost line")
+        with pytest.raises(BalanceError, match=f"cannot open {link}: "):
+            dev.samples(5)
+        with SerialBalance() as second:  # plugged in again
+            link.unlink()
+            link.symlink_to(second.port)
+            # it streams on (pyserial drops what came before it opened the line)
+            got = wait_for(lambda: second.write(frame(4, [0.7, 0.8, 0.9, 0, 0, 0])) or (b := quiet(dev)).size
+                           and [b], 5, what="frames after the replug")[0]
+            assert got == pytest.approx(np.tile([70.0, 80.0, 9.0], (len(got), 1)), abs=1e-4)
+    finally:
+        dev.close()
+
+
+def test_a_big_endian_frame_without_counter_or_checksum_is_read():
+    change = {"stream_sync": "ff00", "stream_fields": ">hh3d", "stream_counter": -1, "stream_channels": [2, 3, 4],
+              "stream_checksum": False, "stream_calibration": [[2.0, 0, 0], [0, 3.0, 0], [0, 0, -1.0]]}
+    dev = Device(params(**change))
+    try:
+        with StreamingBalance(dev.address, frame_format(params(**change))) as bal:
+            bal.raw = [1.5, -2.0, 4.25]
+            block = wait_for(lambda: (b := dev.samples(5)).size and [b], 5, what="samples")[0]
+            assert block[-1] == pytest.approx([3.0, -6.0, -4.25])  # float64 fields: exact
+            assert dev.parser.lost == 0 and dev.parser.bad == 0
+    finally:
+        dev.close()
 
 
 @given(st.binary(max_size=400))

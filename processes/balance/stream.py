@@ -2,7 +2,9 @@
 sampling rate, over UDP (`stream_source: udp://ADDRESS:PORT`, the address to listen on) or a serial line
 (`stream_source: /dev/ttyUSB1`, at `stream_baud`). Each tick delivers every frame that arrived since the
 last, calibrated to [Fx, Fy, Mz]; no frame for `stream_timeout_s` raises BalanceError, and frames lost
-(counter gaps) or dropped (bad checksum, garbage) are counted and said in the process's health.
+(counter gaps) or dropped (bad checksum, garbage) are counted and said in the process's health. A serial
+line that fails (an unplugged adapter) raises BalanceError too, and is opened again at each later call
+until it is back (a udev by-id link finds a replugged adapter under its old name).
 """
 
 from __future__ import annotations
@@ -65,12 +67,8 @@ class Device:
                 raise BalanceError(f"cannot listen on {self.source}: {exc}") from None
             self._sock.setblocking(False)
         else:
-            import serial  # pyserial: only a serial balance needs it
-
-            try:
-                self._port = serial.Serial(self.source, p["stream_baud"], timeout=0)
-            except (serial.SerialException, ValueError) as exc:
-                raise BalanceError(f"cannot open {self.source}: {exc}") from None
+            self._baud = p["stream_baud"]
+            self._open_serial()
         self._heard = time.monotonic()
         self.counts = (0, 0, 0)  # lost, bad, garbage: what last_error last said
 
@@ -79,9 +77,24 @@ class Device:
         """The UDP address listened on (port 0 in the source picks a free one)."""
         return self._sock.getsockname() if self._sock else None
 
+    def _open_serial(self) -> None:
+        import serial  # pyserial: only a serial balance needs it
+
+        try:
+            self._port = serial.Serial(self.source, self._baud, timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise BalanceError(f"cannot open {self.source}: {exc}") from None
+
     def _read(self) -> bytes:
-        if self._port is not None:
-            return self._port.read(self._port.in_waiting or 0)
+        if self._sock is None:
+            if self._port is None:  # lost: try again each tick, so a replugged adapter is taken back
+                self._open_serial()
+            try:
+                return self._port.read(self._port.in_waiting or 0)
+            except OSError as exc:  # pyserial's SerialException too: the adapter unplugged, the line hung up
+                self._port.close()
+                self._port = None
+                raise BalanceError(f"lost {self.source}: {exc}") from None
         chunks = []
         while True:
             try:

@@ -7,6 +7,7 @@ skipped: frames lost), `corrupt` (frames with a bad checksum), `garbage` (junk d
 from __future__ import annotations
 
 import socket
+import struct
 import time
 
 from processes.balance.wire import FrameFormat
@@ -30,10 +31,11 @@ class StreamingBalance(Emulator):
         self._sock.close()
 
     def _frame(self) -> bytes:
-        values = [0.0] * (max(*self.fmt.channels, self.fmt.counter) + 1)
+        values = [0] * len(struct.unpack(self.fmt.fields, bytes(struct.calcsize(self.fmt.fields))))
         for k, v in zip(self.fmt.channels, self.raw):
             values[k] = v
-        values[self.fmt.counter] = self.counter % (1 << self.fmt.counter_bits)
+        if self.fmt.counter != -1:  # -1: a format without a counter
+            values[self.fmt.counter] = self.counter % (1 << self.fmt.counter_bits)
         self.counter += 1 + self.skip
         self.skip = 0
         f = self.fmt.pack(tuple(values))
