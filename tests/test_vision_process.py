@@ -7,7 +7,7 @@ import pytest
 
 from dsim import Bus, Var
 from dsim.config import load
-from tests.conftest import peer, wait_for
+from tests.conftest import fault_and_recovery, peer, wait_for
 
 
 @pytest.fixture
@@ -141,5 +141,11 @@ def test_the_opencv_driver_finds_blobs_in_images(up, tmp_path):
     try:
         wait_for(lambda: (v := bus.value("vision.z")) is not None and bus.value("vision.valid").all()
                  and np.abs(v - z).max() < 0.3, 60, interval=0.05, what="vision.z from blob images")
+        # camera 2 gives no image (its files gone, as a camera unplugged): the fault state, then back
+        gone = tmp_path / "gone"
+        gone.mkdir()
+        fault_and_recovery(bus, "vision", lambda: [f.rename(gone / f.name) for f in tmp_path.glob("cam2_*.png")],
+                           lambda: [f.rename(tmp_path / f.name) for f in gone.iterdir()],
+                           f"opencv source {sources[2]!r} gives no images")
     finally:
         bus.close()

@@ -3,7 +3,9 @@
 Each of `opencv_sources` is what cv2.VideoCapture opens: a device index ("0"), a stream URL, or an
 image sequence ("cam0_%04d.png", replayed in a loop). Blob extraction (blobs.py) makes unlabelled
 centroids, so the reconstructor labels them itself (`labelled: false`). Slower than the object-mode
-path: five 2048² images take ~10–15 ms, so this source runs well below 250 Hz (blobs.py).
+path: five 2048² images take ~10–15 ms, so this source runs well below 250 Hz (blobs.py). A camera that
+gives no image is opened again at each try; meanwhile the process shows its fault state. (A camera that
+stops without an error blocks its read for the capture backend's own timeout, V4L2's 10 s.)
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import cv2
 import numpy as np
 
 from .blobs import frame_centroids
+from .process import SourceError
 
 
 class Source:
@@ -39,12 +42,12 @@ class Source:
 
     def _grab(self, k: int) -> np.ndarray:
         ok, img = self.caps[k].read()
-        if not ok:  # an image sequence at its end: replay it
+        if not ok:  # an image sequence at its end, or a camera gone: open it again (a replay, or a replug)
             self.caps[k].release()
-            self.caps[k] = self._open(self.names[k])
+            self.caps[k] = cv2.VideoCapture(int(self.names[k]) if self.names[k].isdigit() else self.names[k])
             ok, img = self.caps[k].read()
             if not ok:
-                raise RuntimeError(f"opencv source {self.names[k]!r} gives no images")
+                raise SourceError(f"opencv source {self.names[k]!r} gives no images")
         return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
 
     def frames(self, timeout: float) -> list[tuple[int, np.ndarray]]:

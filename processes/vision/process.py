@@ -27,6 +27,10 @@ from .reconstruct import Reconstructor
 N_MARKERS = 15
 
 
+class SourceError(RuntimeError):
+    """The cameras failed (one gives no image); the process shows its fault state and tries again."""
+
+
 class Vision(Process):
     rate = None  # paced by the cameras' frames
     # sim: the cameras twin's centroids; natnet: OptiTrack Motive's 3-D markers; opencv: images of generic cameras
@@ -50,6 +54,7 @@ class Vision(Process):
         # opencv driver: one cv2.VideoCapture source per camera, in calibration order; blob threshold
         "opencv_sources": [],
         "opencv_threshold": 60.0,
+        "source_timeout_s": 1.0,  # no frame from the source for this long: the fault state, until frames come
     }
     outputs = (
         Var("vision.z", shape=(N_STATIONS,), unit="mm", nonfinite=True,
@@ -79,7 +84,7 @@ class Vision(Process):
             raise ValueError(f"zero = {z} must be [] or {N_STATIONS} numbers (mm) within ±50")
         if not p["zero_frames"] >= 1:
             raise ValueError(f"zero_frames = {p['zero_frames']} must be >= 1")
-        for key in ("gate_px", "residual_gate_px", "natnet_scale"):
+        for key in ("gate_px", "residual_gate_px", "natnet_scale", "source_timeout_s"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
         ids = p["natnet_ids"]
@@ -102,10 +107,20 @@ class Vision(Process):
         self._rezero_seq = self.read("vision.rezero").seq
 
     def run(self):
+        heard = time.monotonic()
         while self.running:
-            self.frames = self.source.frames(timeout=0.1)
-            if self.frames:
+            try:
+                frames = self.source.frames(timeout=0.1)
+            except SourceError as exc:
+                self.fault = str(exc)
+                self.sleep(0.1)  # tried again ten times a second, not spun on
+                continue
+            now = time.monotonic()
+            if frames:
+                self.frames, heard, self.fault = frames, now, ""
                 self._timed_step()
+            elif now - heard > self.p["source_timeout_s"]:
+                self.fault = f"no frames from the {self.driver} source for {now - heard:.1f} s"
 
     def step(self):
         """Reconstruct the newest frame that arrived; older ones are counted as skipped."""
