@@ -12,16 +12,15 @@ command set of a typical positioning drive, one request and one reply per line, 
 | `STOP`           | `OK`                  | stop where it is                                       |
 | any refused one  | `ERR <code> <text>`   | e.g. `ERR 3 limit switch`                              |
 
-Another drive needs only another class with these four methods (`request`, `parse_ok`, `parse_position`,
-`parse_status`) behind the rs232 driver.
+Another drive needs only another class with the same interface (`eol`, `max_line`, `request`, `parse_ok`,
+`parse_position`, `parse_status`: processes/turntable/rs232.py says what each must do), named by the rs232
+driver's `table_protocol` parameter.
 """
 
 from __future__ import annotations
 
 import math
 
-EOL = b"\r\n"
-MAX_LINE = 64  # a reply longer than this is garbage
 STATUS_BITS = {1: "moving", 2: "at a limit switch", 4: "fault"}
 
 
@@ -30,14 +29,17 @@ class ProtocolError(ValueError):
 
 
 class AsciiTable:
+    eol = b"\r\n"
+    max_line = 64  # a reply longer than this is garbage
+
     def request(self, command: str, value: float | None = None) -> bytes:
         """A request line: VEL, MOV (with a finite value), POS?, STA?, STOP."""
         if command in ("VEL", "MOV"):
             if value is None or not math.isfinite(value):
                 raise ValueError(f"{command} needs a finite number, got {value!r}")
-            return f"{command} {value:+.4f}".encode() + EOL
+            return f"{command} {value:+.4f}".encode() + self.eol
         if command in ("POS?", "STA?", "STOP") and value is None:
-            return command.encode() + EOL
+            return command.encode() + self.eol
         raise ValueError(f"unknown request {command!r} (with {value!r})")
 
     def _fields(self, line: bytes, word: str) -> list[str]:

@@ -23,7 +23,7 @@ from dsim.runtime import ACTUATOR_PARAMS, check_actuator_params
 
 from .pid import PID
 from .rs232 import PARAMS as RS232_PARAMS
-from .rs232 import TableError
+from .rs232 import TableError, protocol_class
 from .table import Reference, Settled
 
 
@@ -46,7 +46,7 @@ class Turntable(Process):
         "psi0_deg": 0.0,  # table angle at power-up
         # table.settled: within settle_tol_deg of the target, slower than settle_rate_dps, for settle_hold_s
         "settle_tol_deg": 0.05, "settle_rate_dps": 0.1, "settle_hold_s": 0.25,
-        **RS232_PARAMS,  # the rs232 driver's: port, baud, reply timeout (rs232.py, ascii_protocol.py)
+        **RS232_PARAMS,  # the rs232 driver's: port, baud, reply timeout, command set (rs232.py)
     }
     outputs = (
         Var("table.psi", unit="deg", description="table angle, encoder reading"),
@@ -77,6 +77,7 @@ class Turntable(Process):
                 and isinstance(p["table_baud"], int) and p["table_baud"] > 0 and isinstance(p["table_port"], str)):
             raise ValueError("table_timeout_s must be > 0, table_status_every an integer >= 1, table_baud an "
                              "integer > 0 and table_port a path")
+        protocol_class(p["table_protocol"])  # the drive's command set: a bad module:Class is named on load
         for key in ("eps_true_deg", "psi0_deg"):
             if not math.isfinite(p[key]):
                 raise ValueError(f"{key} = {p[key]} must be finite")
