@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from .blobs import frame_centroids
-from .process import SourceError
+from .source import SourceError
 
 
 class Source:

@@ -23,12 +23,9 @@ from processes.cameras.calibration import DEFAULT_PATH, CalibrationError, load
 from processes.wing.geometry import N_ACTUATORS as N_STATIONS
 
 from .reconstruct import Reconstructor
+from .source import SourceError
 
 N_MARKERS = 15
-
-
-class SourceError(RuntimeError):
-    """The cameras failed (one gives no image); the process shows its fault state and tries again."""
 
 
 class Vision(Process):
