@@ -3,6 +3,8 @@ servos' driver against an emulated bus on a pseudo-terminal, failures included."
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -55,6 +57,14 @@ def test_a_bad_crc_is_dropped_and_counted_and_the_next_packet_found():
     assert parser.crc_errors == 1
 
 
+def test_a_packet_cut_short_is_told_with_its_sender_and_length():
+    parser, pkt = p2.Parser(), p2.status(7, 0, b"\x01\x02\x03\x04")
+    assert parser.feed(pkt[:4]) == [] and parser.unfinished() == "a packet cut short after 4 bytes"
+    assert parser.feed(pkt[4:12]) == [] and parser.unfinished() == "a packet from id 7 cut short after 12 of 15 bytes"
+    assert parser.feed(pkt[12:]) == [p2.Packet(7, p2.Inst.STATUS, b"\x01\x02\x03\x04", 0)]
+    assert parser.unfinished() == ""
+
+
 @pytest.mark.parametrize("call, message", [
     (lambda: p2.read(0xFE, 0, 4), "servo id 254 must be 0..252"),
     (lambda: p2.sync_write(116, 4, {1: b"\x00\x00"}), "2 bytes, expected 4"),
@@ -101,9 +111,46 @@ def test_the_official_sdk_sends_what_the_codec_builds_and_reads_what_the_emulato
         assert bytes(bus.raw) == ours  # byte for byte
 
 
+def test_the_official_sdk_stuffs_a_header_in_the_data_as_the_codec_does():
+    """The SDK's stuffer against the codec. Its Python txPacket drops what its addStuffing returns (a new, longer
+    list; dynamixel-sdk 4.1.0), so it sends such data unstuffed: first shown, then kept, as the SDK means to."""
+    sdk = pytest.importorskip("dynamixel_sdk")
+
+    class Stuffed(sdk.Protocol2PacketHandler):
+        def addStuffing(self, packet):
+            packet[:] = super().addStuffing(packet)  # in place, as txPacket expects (and the C SDK does)
+            return packet
+
+    data = b"\xff\xff\xfd\xff"  # goal -131073 ticks (32 turns back: extended position mode)
+    with DynamixelBus(IDS) as bus:
+        port = sdk.PortHandler(bus.port)
+        assert port.openPort()
+        try:
+            assert sdk.PacketHandler(2.0).writeTxRx(port, 3, GOAL, 4, list(data)) == (sdk.COMM_SUCCESS, 0)
+            n = len(bus.raw)
+            ph = Stuffed()
+            assert ph.writeTxRx(port, 3, GOAL, 4, list(data)) == (sdk.COMM_SUCCESS, 0)
+            sw = sdk.GroupSyncWrite(port, ph, GOAL, 4)
+            assert sw.addParam(4, list(data))
+            assert sw.txPacket() == sdk.COMM_SUCCESS
+            # the emulator's answer carries the header too, stuffed by the codec for the SDK to unstuff
+            assert ph.read4ByteTxRx(port, 4, GOAL) == (int.from_bytes(data, "little"), sdk.COMM_SUCCESS, 0)
+        finally:
+            port.closePort()
+        assert bus.position(3) == bus.position(4) == -131073
+        ours = p2.write(3, GOAL, data) + p2.sync_write(GOAL, 4, {4: data}) + p2.read(4, GOAL, 4)
+        assert bus.raw[:n].hex(" ") == "ff ff fd 00 03 09 00 03 74 00 ff ff fd ff e0 45"  # the stock SDK: unstuffed
+        assert ours.count(b"\xff\xff\xfd\xfd") == 2  # the WRITE's and the SYNC_WRITE's data, stuffed
+        assert bytes(bus.raw[n:]) == ours  # byte for byte
+
+
 # --------------------------------------------------------------------------------------------- the driver
 def params(**change):
     return {**Servos.params, "dynamixel_timeout_s": 0.05, **change}
+
+
+def ticks(theta_deg: float) -> int:
+    return 2048 + round(theta_deg * 4096 / 360)
 
 
 def test_angles_round_trip_and_hold_the_limit_whatever_is_asked():
@@ -126,7 +173,7 @@ def test_the_driver_pings_enables_torque_commands_and_reads_back():
         assert theta == pytest.approx(np.r_[cmd[:11], 25.0], abs=360 / 4096)
         assert max(abs(bus.position(i) - 2048) for i in IDS) <= round(27 * 4096 / 360)  # 25° + offset, never 40°
         n = len(bus.received)
-        dev.step(0.005)  # the same command is not sent again: only the SYNC_READ
+        dev.step(0.005)  # the same command is not sent again before the refresh: only the SYNC_READ
         assert [p.inst for p in bus.received[n:]] == [p2.Inst.SYNC_READ]
 
 
@@ -138,6 +185,63 @@ def test_a_silent_servo_is_named_and_the_next_tick_recovers():
             dev.step(0.005)
         bus.silent = set()
         assert dev.step(0.005) == pytest.approx(np.zeros(12))
+
+
+def test_a_lost_goal_is_sent_again_at_the_next_refresh():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port, dynamixel_refresh_s=0.1), lambda *a: 0)
+        dev.command(np.full(12, 10.0))
+        bus.lose = 1  # the SYNC_WRITE of the new goals never arrives
+        theta = [dev.step(0.005)[0] for _ in range(20)]  # 20 ticks of 5 ms: the last one refreshes
+        assert theta[:19] == [0.0] * 19 and theta[19] == pytest.approx(10.0, abs=0.1)
+        assert [p.inst for p in bus.received].count(p2.Inst.SYNC_WRITE) == 2
+
+
+def test_a_rebooted_servo_is_a_fault_until_a_restart_which_holds_it_where_it_is():
+    with DynamixelBus(IDS) as bus:
+        p = params(dynamixel_port=bus.port, dynamixel_refresh_s=0.1)
+        dev = Device(p, lambda *a: 0)
+        dev.command(np.full(12, 10.0))
+        dev.step(0.005)
+        bus.reboot(5)
+        dev.command(np.full(12, -10.0))  # the others follow; servo 5, limp, only stores it
+        assert dev.step(0.005)[4] == pytest.approx(10.0, abs=0.1)  # unseen until the refresh
+        limp = "servo 5 lost torque without a hardware error: rebooted"
+        with pytest.raises(ServoError, match=limp):
+            for _ in range(19):
+                dev.step(0.005)
+        with pytest.raises(ServoError, match=limp):  # on the next tick too, not only a refresh's
+            dev.step(0.005)
+        assert bus.tables[5][TORQUE_ENABLE] == 0 and bus.position(5) == ticks(-10.0)
+        dev.bus.port.close()
+        dev = Device(p, lambda *a: 0)  # the process restarted: torque on, where the servo stands
+        theta = dev.step(0.005)
+        assert theta[4] == pytest.approx(10.0, abs=0.1) and np.delete(theta, 4) == pytest.approx(-10.0, abs=0.1)
+        assert bus.tables[5][TORQUE_ENABLE] == 1 and bus.position(5) == bus.position(5, PRESENT) == ticks(10.0)
+
+
+def test_an_answer_cut_short_times_out_is_retried_and_names_the_servo():
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
+        bus.cut, n = {7}, len(bus.received)  # servo 7 stops 3 bytes short; those after it wait for its end
+        with pytest.raises(ServoError, match=r"servos 7, 8, 9, 10, 11, 12 did not answer SYNC_READ .* \(3 tries; "
+                           r"the last try ended in a packet from id 7 cut short after 12 of 15 bytes\)"):
+            dev.step(0.005)
+        assert [p.inst for p in bus.received[n:]] == [p2.Inst.SYNC_READ] * 3
+        bus.cut = set()
+        assert dev.step(0.005) == pytest.approx(np.zeros(12))
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda dev: dev.step(0.005), "servo 4 answered SYNC_READ of 4 bytes at 132 with 3 bytes of data"),
+    (lambda dev: dev.bus.read(4, GOAL, 4), "servo 4 answered READ of 4 bytes at 116 with 3 bytes of data"),
+])
+def test_an_answer_of_the_wrong_length_names_the_servo_and_the_lengths(call, message):
+    with DynamixelBus(IDS) as bus:
+        dev = Device(params(dynamixel_port=bus.port), lambda *a: 0)
+        bus.short = {4}
+        with pytest.raises(ServoError, match=re.escape(message + " (a wrong length)")):
+            call(dev)
 
 
 def test_a_missing_servo_stops_the_setup_by_name():
@@ -169,6 +273,7 @@ def test_a_hardware_error_is_reported_with_its_bits():
     ({"dynamixel_direction": [1] * 11 + [0]}, "must be 1 or -1"),
     ({"dynamixel_registers": {"goal_position": [116, 3]}}, "dynamixel_registers"),
     ({"dynamixel_timeout_s": 0}, "dynamixel_timeout_s must be > 0"),
+    ({"dynamixel_refresh_s": -0.1}, "dynamixel_refresh_s > 0"),
     ({"dynamixel_protocol": "1.0"}, "dynamixel_protocol = '1.0' is not one of 2.0"),
 ])
 def test_bad_driver_parameters_are_named(change, message):

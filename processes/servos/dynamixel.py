@@ -1,7 +1,13 @@
 """The servos' Dynamixel driver: 12 servos on an RS-485 bus, protocol 2.0 (protocol2.py), over pyserial.
 
 Each tick one SYNC_WRITE sends the 12 goal positions (if the command changed) and one SYNC_READ takes
-the 12 present positions back. The register map is the X series' (XM430, XH430, ...; ROBOTIS e-Manual
+the 12 present positions back. Every `dynamixel_refresh_s` a tick also sends the goals unchanged (a
+SYNC_WRITE has no answer: one lost on the line would stand until the command changed) and reads every
+servo's Torque Enable back: a servo that browned out and rebooted has torque off (and its goal reset).
+Such a servo is a `ServoError` on every tick, and its torque is not turned back on: a servo that
+restarts by itself must not then move by itself (as a machine after a power loss, IEC 60204-1 §7.5).
+Restarting the process re-enables it, where it is: setup sets each goal to the present position before
+it turns torque on. The register map is the X series' (XM430, XH430, ...; ROBOTIS e-Manual
 control tables) and can be changed in the params (`dynamixel_registers`: name -> [address, bytes]):
 
 | register              | address | bytes |
@@ -41,6 +47,13 @@ PARAMS = {
     "dynamixel_timeout_s": 0.02,  # for an answer (a 12-servo SYNC_READ at 1 Mbaud takes ~2 ms)
     "dynamixel_retries": 2,
     "dynamixel_protocol": "2.0",  # the codec (CODECS)
+    # s (of the ticks' dt) between refreshes: the goals re-sent, Torque Enable read back. At 1 Mbaud (10 bits a
+    # byte) a tick's SYNC_READ of 12 positions is 26 + 12·15 = 206 bytes, 2.1 ms of the 5 ms tick at 200 Hz, and
+    # the SYNC_WRITE of 12 goals 74 bytes, 0.7 ms, sent anyway whenever the 60 Hz command changed. The torque
+    # read is 26 + 12·12 = 170 bytes and a second answer to wait for (a refresh tick: up to 450 bytes, 4.5 ms):
+    # not for every tick. Once in 20 it costs 2.4 % of the bus and leaves a lost goal or a reboot unseen for
+    # 0.1 s at most
+    "dynamixel_refresh_s": 0.1,
     "dynamixel_registers": REGISTERS,
 }
 
@@ -64,11 +77,12 @@ def check_params(p: dict[str, Any], n: int = 12) -> None:
         raise ValueError(f"dynamixel_registers: {bad or reg} must map {', '.join(REGISTERS)} to [address, 1|2|4 bytes]")
     if p["dynamixel_protocol"] not in CODECS:
         raise ValueError(f"dynamixel_protocol = {p['dynamixel_protocol']!r} is not one of {', '.join(CODECS)}")
-    if not (p["dynamixel_timeout_s"] > 0 and isinstance(p["dynamixel_retries"], int) and p["dynamixel_retries"] >= 0
+    if not (p["dynamixel_timeout_s"] > 0 and p["dynamixel_refresh_s"] > 0
+            and isinstance(p["dynamixel_retries"], int) and p["dynamixel_retries"] >= 0
             and isinstance(p["dynamixel_baud"], int) and p["dynamixel_baud"] > 0
             and p["dynamixel_ticks_per_rev"] > 0 and isinstance(p["dynamixel_port"], str)):
-        raise ValueError("dynamixel_timeout_s must be > 0, dynamixel_retries an integer >= 0, dynamixel_baud and "
-                         "dynamixel_ticks_per_rev > 0 and dynamixel_port a path")
+        raise ValueError("dynamixel_timeout_s must be > 0, dynamixel_refresh_s > 0, dynamixel_retries an integer "
+                         ">= 0, dynamixel_baud and dynamixel_ticks_per_rev > 0 and dynamixel_port a path")
 
 
 class ServoError(RuntimeError):
@@ -77,8 +91,8 @@ class ServoError(RuntimeError):
 
 class ServoBus:
     """Transactions on a byte port (pyserial's Serial, or anything with write/read/in_waiting) in a pluggable
-    codec: a module with protocol2.py's packet builders (ping, read, write, sync_read, sync_write), `Parser`,
-    `error_text`, `ALERT` and `Inst.STATUS`. Protocol 2.0 is the one provided."""
+    codec: a module with protocol2.py's packet builders (ping, read, write, sync_read, sync_write), `Parser`
+    (with `unfinished`), `error_text`, `ALERT` and `Inst.STATUS`. Protocol 2.0 is the one provided."""
 
     def __init__(self, port: Any, timeout_s: float = 0.02, retries: int = 2, codec: Any = p2) -> None:
         if not timeout_s > 0 or retries < 0:
@@ -86,8 +100,9 @@ class ServoBus:
         self.port, self.timeout_s, self.retries, self.codec = port, float(timeout_s), int(retries), codec
         self.parser = codec.Parser()
 
-    def transact(self, packet: bytes, ids: list[int], what: str) -> dict[int, p2.Packet]:
-        """Send packet and collect one status from each of ids (none for []); retried whole on a miss."""
+    def transact(self, packet: bytes, ids: list[int], what: str, length: int | None = None) -> dict[int, p2.Packet]:
+        """Send packet and collect one status from each of ids (none for []), each with `length` bytes of data
+        if given; retried whole on a miss."""
         missing: list[int] = list(ids)
         for _ in range(self.retries + 1):
             self.port.reset_input_buffer()
@@ -101,11 +116,16 @@ class ServoBus:
                 for i in ids:
                     if got[i].error & 0x7F:
                         raise ServoError(f"servo {i} refused {what}: {self.codec.error_text(got[i].error)}")
+                    if length is not None and len(got[i].params) != length:
+                        raise ServoError(f"servo {i} answered {what} with {len(got[i].params)} bytes of data "
+                                         "(a wrong length)")
                 return got
         dropped = self.parser.crc_errors + self.parser.garbage
+        cut = self.parser.unfinished()
         raise ServoError(f"servo{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))} did not answer "
                          f"{what} within {1e3 * self.timeout_s:g} ms ({self.retries + 1} tries"
-                         + (f"; {dropped} bytes of garbage or bad CRC dropped" if dropped else "") + ")")
+                         + (f"; {dropped} bytes of garbage or bad CRC dropped" if dropped else "")
+                         + (f"; the last try ended in {cut}" if cut else "") + ")")
 
     def _collect(self, ids: set[int]) -> dict[int, p2.Packet]:
         got: dict[int, p2.Packet] = {}
@@ -121,11 +141,8 @@ class ServoBus:
         return self.transact(self.codec.ping(dxl_id), [dxl_id], "PING")[dxl_id]
 
     def read(self, dxl_id: int, address: int, length: int) -> bytes:
-        pkt = self.transact(self.codec.read(dxl_id, address, length), [dxl_id],
-                            f"READ of {length} bytes at {address}")[dxl_id]
-        if len(pkt.params) != length:
-            raise ServoError(f"servo {dxl_id} answered READ at {address} with {len(pkt.params)} bytes, not {length}")
-        return pkt.params
+        return self.transact(self.codec.read(dxl_id, address, length), [dxl_id],
+                             f"READ of {length} bytes at {address}", length)[dxl_id].params
 
     def write(self, dxl_id: int, address: int, data: bytes) -> None:
         self.transact(self.codec.write(dxl_id, address, data), [dxl_id], f"WRITE at {address}")
@@ -134,12 +151,8 @@ class ServoBus:
         self.transact(self.codec.sync_write(address, length, data), [], "SYNC_WRITE")
 
     def sync_read(self, address: int, length: int, ids: list[int]) -> dict[int, p2.Packet]:
-        got = self.transact(self.codec.sync_read(address, length, ids), ids,
-                            f"SYNC_READ of {length} bytes at {address}")
-        for i, pkt in got.items():
-            if len(pkt.params) != length:
-                raise ServoError(f"servo {i} answered SYNC_READ with {len(pkt.params)} bytes, not {length}")
-        return got
+        return self.transact(self.codec.sync_read(address, length, ids), ids,
+                             f"SYNC_READ of {length} bytes at {address}", length)
 
 
 class Angles:
@@ -180,32 +193,56 @@ class Device:
             # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
             port = serial.Serial(p["dynamixel_port"], p["dynamixel_baud"], timeout=min(0.005, p["dynamixel_timeout_s"]))
         self.bus = ServoBus(port, p["dynamixel_timeout_s"], p["dynamixel_retries"], CODECS[p["dynamixel_protocol"]])
+        self.refresh_s = float(p["dynamixel_refresh_s"])
+        self._refresh_in = self.refresh_s  # s of ticks to the next refresh (module docstring)
         self._goal: np.ndarray | None = None
         self._sent: np.ndarray | None = None
+        self._limp: list[int] = []  # servos the last refresh found with torque off
         for i in self.ids:
             self.bus.ping(i)  # every servo there, or a ServoError naming the first one missing
-        addr, n = self.reg["torque_enable"]
+        # torque on where each servo stands: whatever goal a reboot, an earlier run or the goals sent while it
+        # was limp left in it, turning torque on must not move it
+        present, _ = self._read("present_position")
+        goal, n = self.reg["goal_position"]
+        torque, m = self.reg["torque_enable"]
         for i in self.ids:
-            self.bus.write(i, addr, (1).to_bytes(n, "little"))
+            self.bus.write(i, goal, present[i].to_bytes(n, "little", signed=True))
+            self.bus.write(i, torque, (1).to_bytes(m, "little"))
 
     def command(self, theta_cmd: np.ndarray) -> None:
         self._goal = self.angles.ticks(theta_cmd)
 
     def step(self, dt: float) -> np.ndarray:
-        if self._goal is not None and (self._sent is None or not np.array_equal(self._goal, self._sent)):
+        self._refresh_in -= dt
+        refresh = self._refresh_in < dt / 2  # on the tick nearest the time, whatever the rounding of the dt's sum
+        if self._goal is not None and (refresh or self._sent is None or not np.array_equal(self._goal, self._sent)):
             addr, n = self.reg["goal_position"]
             self.bus.sync_write(addr, n, {i: int(t).to_bytes(n, "little", signed=True)
                                           for i, t in zip(self.ids, self._goal)})
             self._sent = self._goal
-        addr, n = self.reg["present_position"]
-        got = self.bus.sync_read(addr, n, self.ids)
-        alerts = [i for i in self.ids if got[i].error & self.bus.codec.ALERT]
+        ticks, alerts = self._read("present_position")
+        if refresh:
+            torque, _ = self._read("torque_enable")
+            self._limp = [i for i, on in torque.items() if not on]
+            self._refresh_in = self.refresh_s  # only after a good check: a failed one is tried on the next tick
         if alerts:
             a, m = self.reg["hardware_error_status"]
             bits = {i: int.from_bytes(self.bus.read(i, a, m), "little") for i in alerts}
             raise ServoError("hardware error: " + ", ".join(f"servo {i} status 0x{b:02x} ({hardware_text(b)})"
                                                              for i, b in bits.items()))
-        return self.angles.degrees([int.from_bytes(got[i].params, "little", signed=True) for i in self.ids])
+        if self._limp:  # on every tick, not only a refresh's: the fault stays in sight until a restart
+            s = "s" if len(self._limp) > 1 else ""
+            raise ServoError(f"servo{s} {', '.join(map(str, self._limp))} lost torque without a hardware error: "
+                             "rebooted (a brown-out?) and limp; the driver does not re-enable torque by itself: "
+                             "restart the servos process")
+        return self.angles.degrees([ticks[i] for i in self.ids])
+
+    def _read(self, register: str) -> tuple[dict[int, int], list[int]]:
+        """One SYNC_READ of a register: {id: its value}, and the ids whose status raised the hardware alert."""
+        addr, n = self.reg[register]
+        got = self.bus.sync_read(addr, n, self.ids)
+        return ({i: int.from_bytes(got[i].params, "little", signed=True) for i in self.ids},
+                [i for i in self.ids if got[i].error & self.bus.codec.ALERT])
 
 
 HARDWARE_BITS = {0: "input voltage", 2: "overheating", 3: "motor encoder", 4: "electrical shock", 5: "overload"}

@@ -4,7 +4,8 @@ The device is picked by `driver` (a module of this package with a `Device(params
 `command(theta_cmd)`, `step(dt) -> theta`): `sim`, the actuator twin (the only one that knows the
 ground truth `truth.z`), or `dynamixel`, the real servos on an RS-485 bus. A device error (a servo that
 does not answer, garbage, an error status) puts the process in the `fault` state with the message in
-its health, `servos.theta` is not written while it lasts, and every tick tries again.
+its health, `servos.theta` is not written while it lasts, and every tick tries again; a servo that
+rebooted (its torque off) stays a fault until the process is restarted, which holds it where it stands.
 
 Safe state (`servos.safe` says why, '' when none): when `control.theta_cmd` has not been sent or
 confirmed for `cmd_timeout_s`, the servos have not answered for `feedback_timeout_s`, or the e-stop is

@@ -153,6 +153,14 @@ class Parser:
         self.buf = bytearray()
         self.garbage = self.crc_errors = self.bad_length = 0
 
+    def unfinished(self) -> str:
+        """What waits of a packet begun but not ended (an answer cut short), in words; '' when nothing does."""
+        if not self.buf.startswith(HEADER[:3]):
+            return ""
+        of = f" of {7 + int.from_bytes(self.buf[5:7], 'little')}" if len(self.buf) >= 7 else ""
+        sender = f" from id {self.buf[4]}" if len(self.buf) >= 5 else ""
+        return f"a packet{sender} cut short after {len(self.buf)}{of} bytes"
+
     def feed(self, data: bytes) -> list[Packet]:
         self.buf += data
         out = []
