@@ -20,7 +20,7 @@ TOP_KEYS = {"session", "sync_period_ms", "zenoh", "security", "hosts"}
 SECURITY_KEYS = {"dir", "tls", "users", "acl"}
 ZENOH_KEYS = {"mode", "multicast", "extra"}
 HOST_KEYS = {"address", "hostnames", "router", "connect", "processes"}
-PROC_KEYS = {"module", "driver", "rate", "spin_us", "nice", "job", "restart", "params"}
+PROC_KEYS = {"module", "driver", "rate", "spin_us", "nice", "realtime", "job", "restart", "params"}
 RESTART_KEYS = {"max", "backoff_s"}
 
 
@@ -38,6 +38,7 @@ class ProcessConf:
     rate: float | None = None
     spin_us: float = 0.0
     nice: int = 0
+    realtime: int = 0
     job: bool = False
     restart_max: int = 5
     restart_backoff_s: float = 0.2
@@ -240,6 +241,13 @@ def _process(where: str, name: str, host: str, raw: Any, errors: list[str]) -> P
                       f"{', '.join(cls.commands)} and go to their safe state when it falls silent")
     else:
         conf.nice = nice
+    rt = raw.get("realtime", 0)
+    if not (isinstance(rt, int) and not isinstance(rt, bool) and 0 <= rt <= 98):
+        errors.append(f"{where}.realtime: expected an integer in 0..98 (its SCHED_FIFO priority; 0: none), got {rt!r}")
+    elif rt and conf.nice:
+        errors.append(f"{where}.realtime: a real-time process has no nice (it runs before every other one)")
+    else:
+        conf.realtime = rt
     job = raw.get("job", False)
     if not isinstance(job, bool):
         errors.append(f"{where}.job: expected true or false, got {job!r}")

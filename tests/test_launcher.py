@@ -61,6 +61,31 @@ def test_each_process_runs_at_its_nice(up, args):
     assert [nice_of(pid_of(u, n)) - base for n in ("tunnel", "trainer", "wave")] == [0, 10, 3]
 
 
+def rt_can_be_set() -> bool:
+    """Whether this machine lets a process take SCHED_FIFO (root, CAP_SYS_NICE or an rtprio limit)."""
+    r = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"],
+                       capture_output=True)
+    return r.returncode == 0
+
+
+def test_a_realtime_process_and_all_its_threads_run_sched_fifo_or_it_says_why_not(up):
+    u = up(TUNNEL + "wave: {module: processes.demo.wave, realtime: 7}\n")
+    u.wait_alive(["tunnel", "wave"])
+    wave, tunnel = pid_of(u, "wave"), pid_of(u, "tunnel")
+    if rt_can_be_set():
+        threads = [int(t) for t in os.listdir(f"/proc/{wave}/task")]
+        assert len(threads) > 3  # zenoh's and the runtime's threads, started after the policy was set
+        policy = {t: (open(f"/proc/{wave}/task/{t}/comm").read().strip(), os.sched_getscheduler(t),
+                      os.sched_getparam(t).sched_priority) for t in threads}
+        # zenoh's shared-memory watchdogs set a real-time priority of their own; every other thread inherits 7
+        assert {(p, prio) for name, p, prio in policy.values() if not name.startswith("Watchdog")} == {(os.SCHED_FIFO, 7)}, policy
+        assert {p for _, p, _ in policy.values()} == {os.SCHED_FIFO} and policy[wave][2] == 7, policy
+    else:
+        wait_for(lambda: "warning: wave: realtime 7 (SCHED_FIFO) needs root" in u.output(), 10, what="the warning")
+        assert os.sched_getscheduler(wave) == os.SCHED_OTHER
+    assert os.sched_getscheduler(tunnel) == os.SCHED_OTHER  # only the one that asked
+
+
 def test_a_process_that_keeps_crashing_is_given_up(up):
     u = up("""\
         crasher:
