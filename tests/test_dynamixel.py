@@ -268,6 +268,50 @@ def test_a_hardware_error_is_reported_with_its_bits():
             dev.step(0.005)
 
 
+def test_an_unplugged_adapter_is_named_and_a_replugged_one_read_back_before_anything_is_written(tmp_path):
+    link = tmp_path / "usb-servos"  # what a udev by-id rule gives: the adapter's name, whatever its ttyUSB
+    first = DynamixelBus(IDS).__enter__()
+    link.symlink_to(first.port)
+    dev = Device(params(dynamixel_port=str(link)), lambda *a: 0)
+    try:
+        dev.command(np.full(12, 10.0))
+        assert dev.step(0.005) == pytest.approx(np.full(12, 10.0), abs=0.1)
+        first.__exit__(None, None, None)  # unplugged; the servos keep their power, torque on, at 10°
+        dev.command(np.full(12, -10.0))  # and the command goes on meanwhile
+        with pytest.raises(ServoError, match=f"lost {link}: "):
+            dev.step(0.005)
+        with pytest.raises(ServoError, match=f"cannot open {link}: "):
+            dev.step(0.005)
+
+        def replug(servos: DynamixelBus, tables) -> None:  # the same servos, on an adapter plugged in again
+            for i in IDS:
+                servos.tables[i][:] = tables[i]
+            link.unlink()
+            link.symlink_to(servos.port)
+
+        with DynamixelBus(IDS) as second:
+            replug(second, first.tables)
+            # first the servos are read back where they stand, and their torque, before anything is written
+            assert dev.step(0.005) == pytest.approx(np.full(12, 10.0), abs=0.1)
+            assert [p.inst for p in second.received] == [p2.Inst.SYNC_READ] * 2
+            assert dev.step(0.005) == pytest.approx(np.full(12, -10.0), abs=0.1)  # then the command, as any
+            assert [p.inst for p in second.received[2:]] == [p2.Inst.SYNC_WRITE, p2.Inst.SYNC_READ]
+        with pytest.raises(ServoError, match=f"lost {link}: "):  # unplugged again; servo 5 browns out meanwhile
+            dev.step(0.005)
+        with DynamixelBus(IDS) as third:
+            replug(third, second.tables)
+            third.reboot(5)
+            limp = "servo 5 lost torque without a hardware error: rebooted"
+            with pytest.raises(ServoError, match=limp):  # found on the reopened port's first tick
+                dev.step(0.005)
+            with pytest.raises(ServoError, match=limp):  # and limp it stays: the driver does not re-enable it
+                dev.step(0.005)
+            assert p2.Inst.WRITE not in [p.inst for p in third.received] and third.tables[5][TORQUE_ENABLE] == 0
+    finally:
+        if dev.bus.port is not None:
+            dev.bus.port.close()
+
+
 @pytest.mark.parametrize("change, message", [
     ({"dynamixel_ids": [1] * 12}, "12 different ids"),
     ({"dynamixel_direction": [1] * 11 + [0]}, "must be 1 or -1"),

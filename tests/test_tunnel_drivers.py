@@ -149,6 +149,34 @@ def test_garbled_and_non_physical_lines_are_counted_said_and_never_taken():
         assert said.endswith(f": {len(GARBLED)} bad lines, the last: {dev.last_bad}"), said
 
 
+def test_an_unplugged_adapter_is_named_and_a_replugged_one_read_afresh(tmp_path):
+    link = tmp_path / "usb-pitot"  # what a udev by-id rule gives: the adapter's name, whatever its ttyUSB
+    before = Pitot(silent=True).__enter__()
+    link.symlink_to(before.port)
+    dev = Device({**Tunnel.params, "pitot_port": str(link), "pitot_timeout_s": 0.3})
+    try:
+        before.write(line(137.8))
+        got = first(dev)
+        assert got == pytest.approx(expected(137.8, 15.0), rel=1e-12)
+        before.write(b"Q=250.0")  # cut in mid-line by the unplugging
+        wait_for(lambda: dev.step(0.1, 0.0) == got and dev.buf == b"Q=250.0", 5, what="the half line read")
+        before.__exit__(None, None, None)  # unplugged
+        with pytest.raises(TunnelError, match=f"lost {link}: "):
+            dev.step(0.1, 0.0)
+        with pytest.raises(TunnelError, match=f"cannot open the pitot instrument at {link}: "):
+            dev.step(0.1, 0.0)
+        with Pitot(q=200.0, silent=True) as second:  # plugged in again
+            link.unlink()
+            link.symlink_to(second.port)
+            assert dev.step(0.1, 0.0) is None and dev.port is not None  # reopened: the old reading is not given
+            second.silent = False  # it streams from now on, to the open line (pyserial drops what came before)
+            assert first(dev) == pytest.approx(expected(200.0, 15.0), rel=1e-12)
+            assert dev.bad == 0  # the half line from before the loss is not joined to the first new one
+    finally:
+        if dev.port is not None:
+            dev.port.close()
+
+
 def test_a_missing_instrument_fails_by_name():
     with pytest.raises(TunnelError, match="cannot open the pitot instrument at /dev/nonexistent-pitot"):
         Device({**Tunnel.params, "pitot_port": "/dev/nonexistent-pitot"})

@@ -110,6 +110,37 @@ def test_a_drive_fault_lasts_until_the_drive_clears_it_whatever_the_polls_betwee
         assert dev.step(0.005) == pytest.approx(0.0)  # cleared: the very next tick asks and finds it gone
 
 
+def test_an_unplugged_adapter_is_named_and_a_replugged_one_set_up_again_without_moving_the_table(tmp_path):
+    link = tmp_path / "usb-table"  # what a udev by-id rule gives: the adapter's name, whatever its ttyUSB
+    first = TableDrive(psi0=2.0).__enter__()
+    link.symlink_to(first.port)
+    dev = Device(params(table_port=str(link), psi_rate_max_dps=10.0), lambda *a: 0)
+    try:
+        dev.command(5.0)
+        assert dev.step(0.005) == pytest.approx(2.0, abs=0.01)
+        first.__exit__(None, None, None)  # unplugged
+        with pytest.raises(TableError, match=f"lost {link}: "):
+            dev.step(0.005)
+        dev.stop()  # as the process does on a fault: no port to send STOP on, and no error
+        with pytest.raises(TableError, match=f"cannot open {link}: "):
+            dev.step(0.005)
+        dev.stop()
+        with TableDrive(psi0=3.0) as second:  # plugged in again; the drive went on toward a MOV meanwhile
+            second.setpoint = 9.0
+            link.unlink()
+            link.symlink_to(second.port)
+            psi = dev.step(0.005)  # set up again (VEL), stopped where it is, and the setpoint taken from there
+            assert second.lines == ["VEL +10.0000", "STOP", "POS?"]
+            assert second.setpoint == second.psi and psi == pytest.approx(second.psi, abs=1e-4)
+            assert dev.sent == psi and second.vel == 10.0
+            dev.command(5.0)
+            dev.step(0.005)  # slewed from the encoder's angle, at the rate
+            assert second.lines[3:] == [f"MOV {psi + 0.05:+.4f}", "POS?"]
+    finally:
+        if dev.line.port is not None:
+            dev.line.port.close()
+
+
 def test_split_replies_are_joined():
     with TableDrive(psi0=-3.0) as drive:
         drive.chunk = 3

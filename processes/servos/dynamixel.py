@@ -22,12 +22,24 @@ angle the horn reads at the linkage's zero; direction ±1). The ±theta_max_deg 
 to whatever the caller asks, before anything is sent. A servo that does not answer (after `retries`
 more tries, each waiting `timeout_s`), a garbled answer, or a status with an error raises `ServoError`
 naming the servo; the process shows it as a fault and tries again on the next tick.
+
+An I/O error on the port (an unplugged USB adapter, a line hung up) closes it and is a `ServoError`
+saying `lost <port>: ...`; each later tick tries to open it again (`cannot open <port>: ...` until it is
+back: a udev by-id link finds a replugged adapter under its old name). The servos kept their power but
+went unseen meanwhile: the first tick on the reopened port writes nothing; it reads the present positions
+and the torque back (the refresh's check: a servo that rebooted meanwhile is limp, and a fault as above),
+and the goals are sent from the next tick on, as after any change of the command.
 """
 
 from __future__ import annotations
 
 import time
 from typing import Any, Callable
+
+try:
+    from termios import error as TermiosError  # what pyserial's reset_input_buffer raises on a hung-up line
+except ImportError:  # not POSIX: pyserial raises its SerialException (an OSError) only
+    TermiosError = OSError
 
 import numpy as np
 
@@ -187,17 +199,15 @@ class Device:
         self.ids = [int(i) for i in p["dynamixel_ids"]]
         self.angles = Angles(p["dynamixel_offset_deg"], p["dynamixel_direction"], p["theta_max_deg"],
                              p["dynamixel_ticks_per_rev"], p["dynamixel_center"])
-        if port is None:
-            import serial  # pyserial: only a real bus needs it
-
-            # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
-            port = serial.Serial(p["dynamixel_port"], p["dynamixel_baud"], timeout=min(0.005, p["dynamixel_timeout_s"]))
-        self.bus = ServoBus(port, p["dynamixel_timeout_s"], p["dynamixel_retries"], CODECS[p["dynamixel_protocol"]])
+        self.name, self._baud, self._read_s = p["dynamixel_port"], p["dynamixel_baud"], min(0.005, p["dynamixel_timeout_s"])
+        self.bus = ServoBus(self._open() if port is None else port, p["dynamixel_timeout_s"], p["dynamixel_retries"],
+                            CODECS[p["dynamixel_protocol"]])
         self.refresh_s = float(p["dynamixel_refresh_s"])
         self._refresh_in = self.refresh_s  # s of ticks to the next refresh (module docstring)
         self._goal: np.ndarray | None = None
         self._sent: np.ndarray | None = None
         self._limp: list[int] = []  # servos the last refresh found with torque off
+        self._reopened = False  # the port was opened again: read back before anything is written
         for i in self.ids:
             self.bus.ping(i)  # every servo there, or a ServoError naming the first one missing
         # torque on where each servo stands: whatever goal a reboot, an earlier run or the goals sent while it
@@ -212,10 +222,35 @@ class Device:
     def command(self, theta_cmd: np.ndarray) -> None:
         self._goal = self.angles.ticks(theta_cmd)
 
+    def _open(self) -> Any:
+        import serial  # pyserial: only a real bus needs it
+
+        try:
+            # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
+            return serial.Serial(self.name, self._baud, timeout=self._read_s)
+        except (serial.SerialException, ValueError) as exc:
+            raise ServoError(f"cannot open {self.name}: {exc}") from None
+
     def step(self, dt: float) -> np.ndarray:
+        if self.bus.port is None:  # lost: tried again each tick, so a replugged adapter is taken back
+            self.bus.port = self._open()
+            self._reopened = True
+        try:
+            return self._step(dt)
+        except (OSError, TermiosError) as exc:  # pyserial's SerialException too: unplugged, hung up
+            try:
+                self.bus.port.close()
+            except (OSError, TermiosError):
+                pass
+            self.bus.port, self._sent = None, None  # whether the last goals arrived is unknown: sent again
+            raise ServoError(f"lost {self.name}: {exc}") from None
+
+    def _step(self, dt: float) -> np.ndarray:
         self._refresh_in -= dt
-        refresh = self._refresh_in < dt / 2  # on the tick nearest the time, whatever the rounding of the dt's sum
-        if self._goal is not None and (refresh or self._sent is None or not np.array_equal(self._goal, self._sent)):
+        # on the tick nearest the time, whatever the rounding of the dt's sum; and at once on a reopened port
+        refresh = self._reopened or self._refresh_in < dt / 2
+        if self._goal is not None and not self._reopened and (
+                refresh or self._sent is None or not np.array_equal(self._goal, self._sent)):
             addr, n = self.reg["goal_position"]
             self.bus.sync_write(addr, n, {i: int(t).to_bytes(n, "little", signed=True)
                                           for i, t in zip(self.ids, self._goal)})
@@ -225,6 +260,7 @@ class Device:
             torque, _ = self._read("torque_enable")
             self._limp = [i for i, on in torque.items() if not on]
             self._refresh_in = self.refresh_s  # only after a good check: a failed one is tried on the next tick
+            self._reopened = False
         if alerts:
             a, m = self.reg["hardware_error_status"]
             bits = {i: int.from_bytes(self.bus.read(i, a, m), "little") for i in alerts}

@@ -7,6 +7,12 @@ reads as V 0. A line that does not parse or reads a non-physical value (q outsid
 outside T_MIN..T_MAX degC, V above V_MAX) is counted, skipped and said in the process's health; nothing is
 published before the first valid line, and no valid line for `pitot_timeout_s` raises TunnelError naming
 the port and what came instead, which the process shows as its fault state.
+
+A serial line that fails (an unplugged USB adapter, a line hung up) is closed and raises TunnelError
+(`lost <port>: ...`); each later call tries to open it again (`cannot open the pitot instrument at
+<port>: ...` until it is back: a udev by-id link finds a replugged adapter under its old name). The
+reopened line starts afresh, as at start: no half line or reading from before the loss is taken, and
+the timeout counts from the reopening.
 """
 
 from __future__ import annotations
@@ -61,13 +67,8 @@ class Device:
     tunnel's own controller holds its speed). `bad` counts the lines refused, `last_bad` says why."""
 
     def __init__(self, p: dict[str, Any]) -> None:
-        import serial  # pyserial: only a real instrument needs it
-
-        self.name = p["pitot_port"]
-        try:
-            self.port = serial.Serial(self.name, p["pitot_baud"], timeout=0)
-        except (serial.SerialException, ValueError) as exc:
-            raise TunnelError(f"cannot open the pitot instrument at {self.name}: {exc}") from None
+        self.name, self._baud = p["pitot_port"], p["pitot_baud"]
+        self.port = self._open()
         self.p_pa, self.timeout_s = float(p["p_pa"]), float(p["pitot_timeout_s"])
         self.buf = bytearray()
         self.bad, self.last_bad = 0, ""
@@ -75,8 +76,31 @@ class Device:
         self.got: tuple[float, float] | None = None
         self._heard = time.monotonic()
 
+    def _open(self) -> Any:
+        import serial  # pyserial: only a real instrument needs it
+
+        try:
+            return serial.Serial(self.name, self._baud, timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise TunnelError(f"cannot open the pitot instrument at {self.name}: {exc}") from None
+
+    def _read(self) -> bytes:
+        if self.port is None:  # lost: tried again each call, so a replugged adapter is taken back
+            self.port = self._open()
+            self.buf.clear()  # afresh, as at start
+            self.got, self._heard, self._bad_since = None, time.monotonic(), 0
+        try:
+            return self.port.read(self.port.in_waiting or 0)
+        except OSError as exc:  # pyserial's SerialException too: the adapter unplugged, the line hung up
+            try:
+                self.port.close()
+            except OSError:
+                pass
+            self.port = None
+            raise TunnelError(f"lost {self.name}: {exc}") from None
+
     def step(self, dt: float, V_set: float) -> tuple[float, float] | None:
-        *lines, rest = bytes(self.buf + self.port.read(self.port.in_waiting or 0)).split(b"\r\n")
+        *lines, rest = bytes(self.buf + self._read()).split(b"\r\n")
         self.buf[:] = rest[:MAX_LINE + 1]  # a runaway line keeps its head only: too long, it is refused when it ends
         for line in lines:
             try:

@@ -8,6 +8,13 @@ take ~3 ms, inside the 5 ms tick). A reply that does not come within `table_time
 `ERR` reply, a fault status or a request the port does not take within a tick (its output held off)
 raises `TableError`; the process shows it as a fault, sends `STOP` and tries again on the next tick.
 
+An I/O error on the port (an unplugged USB adapter, a line hung up) closes it and is a `TableError`
+saying `lost <port>: ...`; each later tick tries to open it again (`cannot open <port>: ...` until it is
+back: a udev by-id link finds a replugged adapter under its old name), and `stop()` meanwhile only
+re-synchronises the setpoint, with no port to send STOP on. The first tick on the reopened port does
+what setup does for the drive: `VEL`, then `STOP` (the STOP the process sent while the line was down never
+arrived) instead of a `MOV`, and the setpoint starts again from the encoder's `POS?`.
+
 The drive's command set is a class named by `table_protocol` ("module:Class", checked when hosts.yaml
 loads; ascii_protocol.AsciiTable by default), so another drive is another small class. Its instances need:
 
@@ -25,6 +32,11 @@ from __future__ import annotations
 import importlib
 import time
 from typing import Any, Callable
+
+try:
+    from termios import error as TermiosError  # what pyserial's reset_input_buffer raises on a hung-up line
+except ImportError:  # not POSIX: pyserial raises its SerialException (an OSError) only
+    TermiosError = OSError
 
 from .ascii_protocol import ProtocolError, status_text
 
@@ -65,8 +77,18 @@ class TableError(RuntimeError):
     """The drive did not answer, answered garbage, refused, reports a fault, or its port did not take a request."""
 
 
+def _write_timeout(exc: OSError) -> bool:
+    """Whether exc is a write that timed out (the port held off), not a port that failed."""
+    try:
+        from serial import SerialTimeoutException
+    except ImportError:  # a port that is not pyserial's
+        return isinstance(exc, TimeoutError)
+    return isinstance(exc, (SerialTimeoutException, TimeoutError))
+
+
 class LinePort:
-    """Request/reply lines on a byte port (pyserial's Serial or alike), with a deadline per reply."""
+    """Request/reply lines on a byte port (pyserial's Serial or alike), with a deadline per reply. A port
+    that fails (OSError but a write timeout, termios.error) raises that error: the Device's to handle."""
 
     def __init__(self, port: Any, timeout_s: float, eol: bytes, max_line: int) -> None:
         self.port, self.timeout_s, self.eol, self.max_line = port, timeout_s, eol, max_line
@@ -79,6 +101,8 @@ class LinePort:
         try:
             self.port.write(line)
         except OSError as exc:  # pyserial's errors are OSErrors, its write timeout too
+            if not _write_timeout(exc):
+                raise
             raise TableError(f"the port did not take {name!r}: {exc}") from None
         end = time.monotonic() + self.timeout_s
         while time.monotonic() < end:
@@ -100,14 +124,12 @@ class Device:
 
     def __init__(self, p: dict[str, Any], write: Callable[[str, Any], int], port: Any = None) -> None:
         self.lo, self.hi, self.rate_max = p["psi_min_deg"], p["psi_max_deg"], p["psi_rate_max_dps"]
-        if port is None:
-            import serial  # pyserial: only a real table needs it
-
-            port = serial.Serial(p["table_port"], p["table_baud"], timeout=min(TICK_S, p["table_timeout_s"]),
-                                 write_timeout=TICK_S)
+        self.name, self._baud, self._read_s = p["table_port"], p["table_baud"], min(TICK_S, p["table_timeout_s"])
         self.proto = protocol_class(p["table_protocol"])()
-        self.line = LinePort(port, p["table_timeout_s"], self.proto.eol, self.proto.max_line)
+        self.line = LinePort(self._open() if port is None else port, p["table_timeout_s"], self.proto.eol,
+                             self.proto.max_line)
         self.status_every, self._ticks, self._drive_fault = int(p["table_status_every"]), 0, ""
+        self._reopened = False  # the port was opened again: the drive set up again, the setpoint from the encoder
         self._call("VEL", self.rate_max)
         self.psi = self._position()
         self.sent = min(self.hi, max(self.lo, self.psi))  # the last setpoint sent: where the slew starts
@@ -119,8 +141,24 @@ class Device:
     def _position(self) -> float:
         return self._checked(self.proto.parse_position, "POS?")
 
+    def _open(self) -> Any:
+        import serial  # pyserial: only a real table needs it
+
+        try:
+            return serial.Serial(self.name, self._baud, timeout=self._read_s, write_timeout=TICK_S)
+        except (serial.SerialException, ValueError) as exc:
+            raise TableError(f"cannot open {self.name}: {exc}") from None
+
     def _checked(self, parse, command: str, value: float | None = None):
-        reply = self.line.ask(self.proto.request(command, value))
+        try:
+            reply = self.line.ask(self.proto.request(command, value))
+        except (OSError, TermiosError) as exc:  # pyserial's SerialException too: unplugged, hung up
+            try:
+                self.line.port.close()
+            except (OSError, TermiosError):
+                pass
+            self.line.port = None
+            raise TableError(f"lost {self.name}: {exc}") from None
         try:
             return parse(reply)
         except ProtocolError as exc:
@@ -131,13 +169,23 @@ class Device:
 
     def step(self, dt: float) -> float:
         """Send the (limited) setpoint if it moved, read the encoder; TableError on any failure."""
-        want = min(self.hi, max(self.lo, self._want))
-        step = self.rate_max * dt
-        setpoint = self.sent + min(step, max(-step, want - self.sent))
-        if setpoint != self.sent:
-            self._call("MOV", setpoint)
-            self.sent = setpoint
-        self.psi = self._position()
+        if self.line.port is None:  # lost: tried again each tick, so a replugged adapter is taken back
+            self.line.port = self._open()
+            self._reopened = True
+        if self._reopened:  # until it all went through: the drive's state after the loss is not known
+            self._call("VEL", self.rate_max)
+            self._call("STOP")
+            self.psi = self._position()
+            self.sent = self._want = min(self.hi, max(self.lo, self.psi))  # as setup: the slew starts here
+            self._reopened = False
+        else:
+            want = min(self.hi, max(self.lo, self._want))
+            step = self.rate_max * dt
+            setpoint = self.sent + min(step, max(-step, want - self.sent))
+            if setpoint != self.sent:
+                self._call("MOV", setpoint)
+                self.sent = setpoint
+            self.psi = self._position()
         self._ticks += 1
         # a drive in fault stays so until its status says otherwise, and is asked every tick meanwhile: a
         # good POS? between two status polls must not clear the process's fault state
@@ -149,9 +197,11 @@ class Device:
         return self.psi
 
     def stop(self) -> None:
-        """Stop where it is (best effort: after a failure the drive may not answer)."""
-        try:
-            self._call("STOP")
-        except TableError:
-            pass
+        """Stop where it is (best effort: after a failure the drive may not answer; a lost port is not
+        opened here, but at the next step, which sends STOP first)."""
+        if self.line.port is not None:
+            try:
+                self._call("STOP")
+            except TableError:
+                pass
         self.sent = self._want = self.psi
