@@ -53,6 +53,12 @@ def test_readings_follow_the_documented_formulas_and_stay_within_the_tunnel():
         reading(b"Q=1999.00 T=59.00", 101325.0)  # a q within range, in air hot enough to be too fast
 
 
+@given(st.floats(-Q_OFFSET, Q_MAX), st.floats(T_MIN, T_MAX), st.sampled_from(["{:.2f}", "{:g}", "{:.6e}", "{!r}"]))
+def test_a_pitot_line_round_trips_in_any_number_format(q, t, fmt):
+    line = f"Q={fmt.format(q)} T={fmt.format(t)}".encode()
+    assert parse_line(line) == (float(fmt.format(q)), float(fmt.format(t)))  # what the line says, exactly
+
+
 @given(st.binary(max_size=40))
 def test_any_pitot_line_parses_or_is_a_named_error(text):
     try:
