@@ -125,8 +125,14 @@ def test_sigint_stops_every_process(up):
     os.killpg(u.proc.pid, signal.SIGINT)
     assert u.proc.wait(timeout=15) == 0
     assert "stopped tunnel" in u.output()
-    wait_for(lambda: not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z",
-             5, what="tunnel gone")
+    wait_for(lambda: gone_or_zombie(pid), 5, what="tunnel gone")
+
+
+def gone_or_zombie(pid: int) -> bool:
+    try:
+        return stat(pid)[0] == "Z"
+    except FileNotFoundError:  # reaped between any check and the read: gone
+        return True
 
 
 def test_a_second_launcher_on_the_same_router_port_is_refused(up):
