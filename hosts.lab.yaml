@@ -19,6 +19,7 @@ hosts:
         params: {V: 15.0, pitot_port: /dev/ttyUSB2, pitot_baud: 9600, p_pa: 101325.0}
       balance:               # the 6-component balance's DAQ streams UDP frames to this PC at 1 kHz
         module: processes.balance
+        realtime: 25            # SCHED_FIFO (README, hosts.yaml)
         driver: stream
         params:
           stream_source: udp://192.168.10.1:5005
@@ -30,10 +31,12 @@ hosts:
           # "host:port" when the DAQ sits in another PC running NI gRPC Device Server)
       turntable:             # positioning drive on RS-232 (processes/turntable/ascii_protocol.py)
         module: processes.turntable
+        realtime: 30            # SCHED_FIFO (README, hosts.yaml)
         driver: rs232
         params: {table_port: /dev/ttyS0, table_baud: 115200, psi_rate_max_dps: 10.0, estop_required: true}
       servos:                # 12 Dynamixel X servos on RS-485 (FTDI adapter, latency timer 1 ms)
         module: processes.servos
+        realtime: 30            # SCHED_FIFO (README, hosts.yaml)
         driver: dynamixel
         params:
           dynamixel_port: /dev/ttyUSB0
@@ -44,6 +47,7 @@ hosts:
           estop_required: true   # held until the e-stop process is heard
       estop:                 # beside the actuators: a lost link to it stops them too; stays pressed across a restart
         module: processes.estop
+        realtime: 40            # SCHED_FIFO (README, hosts.yaml)
         params: {latch_file: runs/estop.json}
   vision:                    # the vision PC: the five cameras on USB3
     hostnames: [vision-pc]
@@ -53,6 +57,7 @@ hosts:
     processes:
       vision:                # blobs, triangulation, F_B: vision.z at the cameras' rate
         module: processes.vision
+        realtime: 20            # SCHED_FIFO (README, hosts.yaml)
         driver: opencv
         params:
           # calibration: your rig's, from tools/calibrate_cameras.py (this default is the simulated cameras')
@@ -66,6 +71,7 @@ hosts:
     processes:
       control:
         module: processes.control
+        realtime: 20            # SCHED_FIFO (README, hosts.yaml)
         params: {mode: adaptive}
       trainer:
         module: processes.trainer
