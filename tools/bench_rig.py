@@ -51,7 +51,12 @@ def stat_fields(pid: int) -> list[str] | None:
 def cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of a process, all its threads; None if it is gone."""
     f = stat_fields(pid)
-    return None if f is None else (int(f[11]) + int(f[12])) / CLK
+    return None if f is None else _cpu(f)
+
+
+def _cpu(f: list[str]) -> float:
+    """User + system CPU seconds of stat_fields()."""
+    return (int(f[11]) + int(f[12])) / CLK
 
 
 def tree_cpu_s(root: int) -> float:
@@ -62,7 +67,7 @@ def tree_cpu_s(root: int) -> float:
             f = stat_fields(int(d.name))
             if f is None:
                 continue
-            parent[int(d.name)], cpu[int(d.name)] = int(f[1]), (int(f[11]) + int(f[12])) / CLK
+            parent[int(d.name)], cpu[int(d.name)] = int(f[1]), _cpu(f)
     keep, todo = set(), [root]
     while todo:
         p = todo.pop()

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from processes.serial_line import LINE_ERRORS, lost, open_port
+
 from .wire import FrameFormat, FrameParser, calibrate
 
 PARAMS = {
@@ -78,12 +80,7 @@ class Device:
         return self._sock.getsockname() if self._sock else None
 
     def _open_serial(self) -> None:
-        import serial  # pyserial: only a serial balance needs it
-
-        try:
-            self._port = serial.Serial(self.source, self._baud, timeout=0)
-        except (serial.SerialException, ValueError) as exc:
-            raise BalanceError(f"cannot open {self.source}: {exc}") from None
+        self._port = open_port(self.source, self._baud, BalanceError, timeout=0)
 
     def _read(self) -> bytes:
         if self._sock is None:
@@ -91,10 +88,10 @@ class Device:
                 self._open_serial()
             try:
                 return self._port.read(self._port.in_waiting or 0)
-            except OSError as exc:  # pyserial's SerialException too: the adapter unplugged, the line hung up
-                self._port.close()
+            except LINE_ERRORS as exc:  # the adapter unplugged, the line hung up
+                error = lost(self._port, self.source, BalanceError, exc)
                 self._port = None
-                raise BalanceError(f"lost {self.source}: {exc}") from None
+                raise error from None
         chunks = []
         while True:
             try:

@@ -36,12 +36,9 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
-try:
-    from termios import error as TermiosError  # what pyserial's reset_input_buffer raises on a hung-up line
-except ImportError:  # not POSIX: pyserial raises its SerialException (an OSError) only
-    TermiosError = OSError
-
 import numpy as np
+
+from processes.serial_line import LINE_ERRORS, lost, open_port
 
 from . import protocol2 as p2
 
@@ -223,13 +220,8 @@ class Device:
         self._goal = self.angles.ticks(theta_cmd)
 
     def _open(self) -> Any:
-        import serial  # pyserial: only a real bus needs it
-
-        try:
-            # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
-            return serial.Serial(self.name, self._baud, timeout=self._read_s)
-        except (serial.SerialException, ValueError) as exc:
-            raise ServoError(f"cannot open {self.name}: {exc}") from None
+        # a read returns as soon as a byte is there, or after this: the answer wait is ServoBus's
+        return open_port(self.name, self._baud, ServoError, timeout=self._read_s)
 
     def step(self, dt: float) -> np.ndarray:
         if self.bus.port is None:  # lost: tried again each tick, so a replugged adapter is taken back
@@ -237,13 +229,10 @@ class Device:
             self._reopened = True
         try:
             return self._step(dt)
-        except (OSError, TermiosError) as exc:  # pyserial's SerialException too: unplugged, hung up
-            try:
-                self.bus.port.close()
-            except (OSError, TermiosError):
-                pass
+        except LINE_ERRORS as exc:  # unplugged, hung up
+            error = lost(self.bus.port, self.name, ServoError, exc)
             self.bus.port, self._sent = None, None  # whether the last goals arrived is unknown: sent again
-            raise ServoError(f"lost {self.name}: {exc}") from None
+            raise error from None
 
     def _step(self, dt: float) -> np.ndarray:
         self._refresh_in -= dt

@@ -22,6 +22,8 @@ import re
 import time
 from typing import Any
 
+from processes.serial_line import LINE_ERRORS, lost, open_port
+
 from .freestream import density
 
 PARAMS = {"pitot_port": "/dev/ttyUSB2", "pitot_baud": 9600, "pitot_timeout_s": 2.0}
@@ -77,12 +79,7 @@ class Device:
         self._heard = time.monotonic()
 
     def _open(self) -> Any:
-        import serial  # pyserial: only a real instrument needs it
-
-        try:
-            return serial.Serial(self.name, self._baud, timeout=0)
-        except (serial.SerialException, ValueError) as exc:
-            raise TunnelError(f"cannot open the pitot instrument at {self.name}: {exc}") from None
+        return open_port(self.name, self._baud, TunnelError, "the pitot instrument at ", timeout=0)
 
     def _read(self) -> bytes:
         if self.port is None:  # lost: tried again each call, so a replugged adapter is taken back
@@ -91,13 +88,10 @@ class Device:
             self.got, self._heard, self._bad_since = None, time.monotonic(), 0
         try:
             return self.port.read(self.port.in_waiting or 0)
-        except OSError as exc:  # pyserial's SerialException too: the adapter unplugged, the line hung up
-            try:
-                self.port.close()
-            except OSError:
-                pass
+        except LINE_ERRORS as exc:  # the adapter unplugged, the line hung up
+            error = lost(self.port, self.name, TunnelError, exc)
             self.port = None
-            raise TunnelError(f"lost {self.name}: {exc}") from None
+            raise error from None
 
     def step(self, dt: float, V_set: float) -> tuple[float, float] | None:
         *lines, rest = bytes(self.buf + self._read()).split(b"\r\n")

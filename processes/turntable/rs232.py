@@ -33,10 +33,7 @@ import importlib
 import time
 from typing import Any, Callable
 
-try:
-    from termios import error as TermiosError  # what pyserial's reset_input_buffer raises on a hung-up line
-except ImportError:  # not POSIX: pyserial raises its SerialException (an OSError) only
-    TermiosError = OSError
+from processes.serial_line import LINE_ERRORS, lost, open_port
 
 from .ascii_protocol import ProtocolError, status_text
 
@@ -142,23 +139,15 @@ class Device:
         return self._checked(self.proto.parse_position, "POS?")
 
     def _open(self) -> Any:
-        import serial  # pyserial: only a real table needs it
-
-        try:
-            return serial.Serial(self.name, self._baud, timeout=self._read_s, write_timeout=TICK_S)
-        except (serial.SerialException, ValueError) as exc:
-            raise TableError(f"cannot open {self.name}: {exc}") from None
+        return open_port(self.name, self._baud, TableError, timeout=self._read_s, write_timeout=TICK_S)
 
     def _checked(self, parse, command: str, value: float | None = None):
         try:
             reply = self.line.ask(self.proto.request(command, value))
-        except (OSError, TermiosError) as exc:  # pyserial's SerialException too: unplugged, hung up
-            try:
-                self.line.port.close()
-            except (OSError, TermiosError):
-                pass
+        except LINE_ERRORS as exc:  # unplugged, hung up
+            error = lost(self.line.port, self.name, TableError, exc)
             self.line.port = None
-            raise TableError(f"lost {self.name}: {exc}") from None
+            raise error from None
         try:
             return parse(reply)
         except ProtocolError as exc:

@@ -34,8 +34,12 @@ class Source:
         self.caps = [self._open(name) for name in self.names]
 
     @staticmethod
-    def _open(name: str) -> cv2.VideoCapture:
-        cap = cv2.VideoCapture(int(name) if name.isdigit() else name)
+    def _capture(name: str) -> cv2.VideoCapture:
+        return cv2.VideoCapture(int(name) if name.isdigit() else name)
+
+    @classmethod
+    def _open(cls, name: str) -> cv2.VideoCapture:
+        cap = cls._capture(name)
         if not cap.isOpened():
             raise ValueError(f"opencv_sources: cannot open {name!r}")
         return cap
@@ -44,7 +48,7 @@ class Source:
         ok, img = self.caps[k].read()
         if not ok:  # an image sequence at its end, or a camera gone: open it again (a replay, or a replug)
             self.caps[k].release()
-            self.caps[k] = cv2.VideoCapture(int(self.names[k]) if self.names[k].isdigit() else self.names[k])
+            self.caps[k] = self._capture(self.names[k])
             ok, img = self.caps[k].read()
             if not ok:
                 raise SourceError(f"opencv source {self.names[k]!r} gives no images")
