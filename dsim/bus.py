@@ -29,6 +29,16 @@ from . import codec, keys
 from .codec import FULL, FrameError
 from .spec import NoAnswer, Var, VarError
 
+try:  # the receive fast path in C (dsim/_rx.c); without a compiler at install time, all of it runs in Python
+    from . import _rx
+except ImportError:
+    _rx = None
+if _rx is not None and os.environ.get("DSIM_PURE_PYTHON"):
+    _rx = None
+if _rx is not None:
+    _rx.init(np.frombuffer)
+INT64 = (-(2**63), 2**63 - 1)
+
 log = logging.getLogger("dsim.bus")
 
 QUERY_TIMEOUT = 2.0
@@ -70,6 +80,7 @@ class Peer:
     incarnation: int = -1
     specs: dict[str, Var] = field(default_factory=dict)
     streams: frozenset[str] = frozenset()  # its stream variables that this process reads
+    plans: dict[str, tuple | None] | None = None  # dsim._rx's: name -> Var.rx_plan(), None if not read here
     meta: dict[str, Any] = field(default_factory=dict)
     subscribed: bool = False
     syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
@@ -495,8 +506,18 @@ class Bus:
             sender = keys.last(sample.key_expr)
             if sender == self.process:
                 return
+        payload = sample.payload.to_bytes()
+        if _rx is not None and len(payload) <= self.max_frame_bytes:
+            with self._lock:
+                peer = self._peers.get(sender)
+                if peer is not None and peer.plans is not None and not peer.syncing:
+                    done = _rx.apply(payload, sender, peer.incarnation, peer.plans, self._table, self._queues,
+                                     self._queue_all)
+                    if done is not None:
+                        self._stored(peer, done[0], done[1])
+                        return
         try:
-            frame = codec.decode_frame(sample.payload.to_bytes(), self.max_frame_bytes, arrays=False)
+            frame = codec.decode_frame(payload, self.max_frame_bytes, arrays=False)
             if frame.process != sender:
                 raise FrameError(f"frame names process {frame.process!r} but came on {sample.key_expr}")
         except FrameError as exc:
@@ -544,7 +565,6 @@ class Bus:
         """Validate and store entries of one peer's incarnation, oldest first (caller holds the lock).
 
         frame_t_ns: the header time of a live frame, for the transit latency; None for merged catch-ups."""
-        now = time.time_ns()
         mono = time.monotonic_ns()
         changed = False
         wanted = self._want_cache
@@ -578,9 +598,13 @@ class Bus:
                 if q is None:
                     q = self._queues[name] = deque(maxlen=self.queue_len)
                 q.append(s)
+        self._stored(peer, changed, frame_t_ns)
+
+    def _stored(self, peer: Peer, changed: bool, frame_t_ns: int | None) -> None:
+        """After a frame's entries are stored (caller holds the lock): count a live one, wake the waiters."""
         if frame_t_ns is not None:
             self.rx.frames += 1
-            self.rx.latency(now - frame_t_ns)
+            self.rx.latency(time.time_ns() - frame_t_ns)
         if changed:
             self._generation += 1
             if self._waiting:
@@ -697,6 +721,7 @@ class Bus:
             peer.streams = frozenset(n for n, v in specs.items() if v.kind == "stream" and self._wants(n))
             peer.host = str(meta.get("host", peer.host))
             peer.incarnation = int(meta.get("incarnation", -1))
+            peer.plans = self._plans(specs) if INT64[0] <= peer.incarnation <= INT64[1] else None
             subscribe = interested and not peer.subscribed and not self._wildcard() and not self.poll
             peer.subscribed = peer.subscribed or interested
             peer.syncing = interested and not self.poll
@@ -713,6 +738,16 @@ class Bus:
             peer.pending.extend(f for f in held if f.incarnation != peer.incarnation)
             self._apply(peer, peer.incarnation, _merge(current))
             self.rx.frames += sum(f.incarnation == peer.incarnation for f in held)
+
+    def _plans(self, specs: dict[str, Var]) -> dict[str, tuple | None]:
+        """dsim._rx's plans for a peer's variables: those read here with a fast path, None for those not read."""
+        plans: dict[str, tuple | None] = {}
+        for name, spec in specs.items():
+            if not self._wants(name):
+                plans[name] = None
+            elif (plan := spec.rx_plan()) is not None:
+                plans[name] = plan
+        return plans
 
     # ------------------------------------------------------------------ queryables (zenoh threads: quick work only)
     def describe(self) -> dict[str, Any]:

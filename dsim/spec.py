@@ -17,6 +17,7 @@ KINDS = ("state", "stream", "blob")
 _NUMPY = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype("bool")}
 _INT64 = (-(2**63), 2**63 - 1)
 _STRUCT = {"float64": "d", "int64": "q"}
+_VTYPE = {"float64": 0, "int64": 1, "bool": 2}  # dsim/_rx.c's value types (+3 for a scalar)
 FEW = 64  # arrays up to this size are checked on their unpacked numbers: a few µs less than numpy's ufuncs
 
 
@@ -87,6 +88,16 @@ class Var:
             object.__setattr__(self, "_wire_len", len(prefix) + n * self.numpy_dtype.itemsize)
             if self.dtype in _STRUCT and n <= FEW:
                 object.__setattr__(self, "_numbers", struct.Struct(f"<{n}{_STRUCT[self.dtype]}").unpack_from)
+
+    def rx_plan(self) -> tuple | None:
+        """What dsim._rx needs to check and store a received value of this spec, or None where it has no fast
+        path (str, bytes, blobs): (vtype, prefix, wire_len, numpy dtype, shape to reshape to or None,
+        nonfinite, low, high, queued), vtype one of 0..5 = float64/int64/bool arrays, then scalars."""
+        if self.kind == "blob" or self.dtype not in _VTYPE:
+            return None
+        lo, hi = self.limits if self.limits is not None else (None, None)
+        return (_VTYPE[self.dtype] + (0 if self.shape else 3), self._prefix, self._wire_len, self.numpy_dtype,
+                self.shape if len(self.shape) > 1 else None, self.nonfinite, lo, hi, self.kind == "stream")
 
     @property
     def owner_prefix(self) -> str:

@@ -33,6 +33,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
+from dsim import bus as dsim_bus
 from dsim import codec
 from dsim.bus import Bus, Peer, zenoh_config
 from dsim.rate import RateLoop, lower_timer_slack
@@ -162,7 +163,7 @@ def gaps(runs: list[list[int]]) -> int:
 # ---------------------------------------------------------------------------------------------- worker roles
 class RecordingBus(Bus):
     """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable
-    (just after Bus._apply stored them), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
+    (just after they are stored: Bus._stored), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
 
     def __init__(self, *args: Any, source: str, state: str, **kw: Any) -> None:
         super().__init__(*args, **kw)
@@ -180,23 +181,24 @@ class RecordingBus(Bus):
         self._entered = time.time_ns()
         super()._on_frame(sample, sender)
 
-    def _apply(self, peer: Peer, incarnation: int, entries: list, frame_t_ns: int | None = None) -> None:
-        super()._apply(peer, incarnation, entries, frame_t_ns)
+    def _stored(self, peer: Peer, changed: bool, frame_t_ns: int | None) -> None:
+        super()._stored(peer, changed, frame_t_ns)
         if frame_t_ns is None or not self.recording or peer.process != self.source:
             return  # only live frames: merged catch-ups after a repair carry no transit time
         now = time.time_ns()
         self.lat_frame.append(now - frame_t_ns)
         self.rx_path.append(now - self._entered)
         self.sent_ns.append(frame_t_ns)
-        for name, seq, t_ns, _ in entries:
-            if name == self.state:
-                self.lat_write.append(now - t_ns)
-                if self._last_state and seq > self._last_state + 1:
-                    self.state_skips += 1
-                    self.state_skipped += seq - self._last_state - 1
-                if self._last_arrival and now - self._last_arrival > STALE_NS:
-                    self.stale_gaps += 1
-                self._last_state, self._last_arrival = seq, now
+        row = self._table.get(self.state)
+        if row is not None and row[2] != self._last_state:  # this frame brought a new value of the state
+            seq = row[2]
+            self.lat_write.append(now - row[1])
+            if self._last_state and seq > self._last_state + 1:
+                self.state_skips += 1
+                self.state_skipped += seq - self._last_state - 1
+            if self._last_arrival and now - self._last_arrival > STALE_NS:
+                self.stale_gaps += 1
+            self._last_state, self._last_arrival = seq, now
 
 
 class RingDsim:
@@ -554,13 +556,14 @@ def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str,
 
 
 def machine() -> dict[str, Any]:
-    """CPU count and model, load average, platform, versions of python, zenoh, numpy, msgpack."""
+    """CPU count and model, load average, platform, versions of python, zenoh, numpy, msgpack; dsim's receive path."""
     cpuinfo = Path("/proc/cpuinfo")
     lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
     model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "")
     return {"nproc": os.cpu_count(), "cpus_usable": len(os.sched_getaffinity(0)), "cpu": model,
             "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "platform": platform.platform(),
             "python": platform.python_version(),
+            "dsim_receive": "C (dsim/_rx.c)" if dsim_bus._rx is not None else "Python (DSIM_PURE_PYTHON or not built)",
             **{pkg: importlib.metadata.version(pkg) for pkg in ("eclipse-zenoh", "numpy", "msgpack")}}
 
 

@@ -1,0 +1,388 @@
+/* dsim._rx: the receive fast path of a live frame (dsim/bus.py, Bus._on_frame), in C.
+ *
+ * apply(payload, sender, incarnation, plans, table, queues, queue_all) decodes a frame (README, "Wire format"),
+ * checks every entry against its plan (dsim/spec.py, Var.rx_plan) and stores the values in the table, as
+ * Bus._apply does. It only ever takes the common case, all or nothing: a frame it cannot vouch for in full
+ * (any msgpack form but the canonical one, a value a rule may refuse, an unknown variable, a stream gap, a
+ * queue not made yet, another incarnation) is left untouched and it returns None, and the Python path,
+ * which is the reference, handles the frame and says what was wrong. Otherwise it returns (changed, t_ns).
+ *
+ * Why C: at 1 kHz on a loaded machine every Python step of the receive path runs on cold caches (5-10x its
+ * warm cost); this is one call in its place. The caller holds the bus's lock, and nothing here releases
+ * the GIL, so no other thread sees a frame half stored.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#include <time.h>
+
+#define MAX_ENTRIES 512 /* a bigger frame takes the Python path */
+
+/* a plan: (vtype, prefix, wire_len, dtype, shape, nonfinite, lo, hi, queued); see Var.rx_plan */
+enum { A_F8, A_I8, A_B1, S_F8, S_I8, S_B1 };
+
+typedef struct {
+    const unsigned char *p, *end;
+} Rd;
+
+static int need(Rd *r, Py_ssize_t n) { return r->end - r->p >= n; }
+
+static uint64_t be(const unsigned char *p, int n) {
+    uint64_t v = 0;
+    for (int i = 0; i < n; i++) v = (v << 8) | p[i];
+    return v;
+}
+
+/* msgpack int (not bool) into *v; 0 if the next object is no int or out of int64 */
+static int rd_int(Rd *r, int64_t *v) {
+    if (!need(r, 1)) return 0;
+    unsigned c = *r->p;
+    if (c <= 0x7f) { *v = c; r->p++; return 1; }
+    if (c >= 0xe0) { *v = (int8_t)c; r->p++; return 1; }
+    int n;
+    int sig;
+    switch (c) {
+    case 0xcc: n = 1; sig = 0; break;
+    case 0xcd: n = 2; sig = 0; break;
+    case 0xce: n = 4; sig = 0; break;
+    case 0xcf: n = 8; sig = 0; break;
+    case 0xd0: n = 1; sig = 1; break;
+    case 0xd1: n = 2; sig = 1; break;
+    case 0xd2: n = 4; sig = 1; break;
+    case 0xd3: n = 8; sig = 1; break;
+    default: return 0;
+    }
+    if (!need(r, 1 + n)) return 0;
+    uint64_t u = be(r->p + 1, n);
+    if (sig) {
+        if (n < 8) {
+            uint64_t sign = (uint64_t)1 << (8 * n - 1);
+            *v = (int64_t)((u ^ sign) - sign);
+        } else {
+            *v = (int64_t)u;
+        }
+    } else {
+        if (u > (uint64_t)INT64_MAX) return 0;
+        *v = (int64_t)u;
+    }
+    r->p += 1 + n;
+    return 1;
+}
+
+static int rd_array(Rd *r, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    unsigned c = *r->p;
+    if ((c & 0xf0) == 0x90) { *n = c & 0x0f; r->p++; return 1; }
+    if (c == 0xdc && need(r, 3)) { *n = (Py_ssize_t)be(r->p + 1, 2); r->p += 3; return 1; }
+    if (c == 0xdd && need(r, 5)) { *n = (Py_ssize_t)be(r->p + 1, 4); r->p += 5; return 1; }
+    return 0;
+}
+
+static int rd_str(Rd *r, const char **s, Py_ssize_t *n) {
+    if (!need(r, 1)) return 0;
+    unsigned c = *r->p;
+    int h;
+    if ((c & 0xe0) == 0xa0) { *n = c & 0x1f; h = 1; }
+    else if (c == 0xd9 && need(r, 2)) { *n = (Py_ssize_t)be(r->p + 1, 1); h = 2; }
+    else if (c == 0xda && need(r, 3)) { *n = (Py_ssize_t)be(r->p + 1, 2); h = 3; }
+    else if (c == 0xdb && need(r, 5)) { *n = (Py_ssize_t)be(r->p + 1, 4); h = 5; }
+    else return 0;
+    if (!need(r, h + *n)) return 0;
+    *s = (const char *)r->p + h;
+    r->p += h + *n;
+    return 1;
+}
+
+/* msgpack ext: its type code, data and length */
+static int rd_ext(Rd *r, int *code, const unsigned char **data, Py_ssize_t *n) {
+    if (!need(r, 2)) return 0;
+    unsigned c = *r->p;
+    int h;
+    switch (c) {
+    case 0xd4: *n = 1; h = 1; break;
+    case 0xd5: *n = 2; h = 1; break;
+    case 0xd6: *n = 4; h = 1; break;
+    case 0xd7: *n = 8; h = 1; break;
+    case 0xd8: *n = 16; h = 1; break;
+    case 0xc7: *n = (Py_ssize_t)be(r->p + 1, 1); h = 2; break;
+    case 0xc8: if (!need(r, 4)) return 0; *n = (Py_ssize_t)be(r->p + 1, 2); h = 3; break;
+    case 0xc9: if (!need(r, 6)) return 0; *n = (Py_ssize_t)be(r->p + 1, 4); h = 5; break;
+    default: return 0;
+    }
+    if (!need(r, 1 + h + *n)) return 0;
+    *code = (int8_t)r->p[h];
+    *data = r->p + 1 + h;
+    r->p += 1 + h + *n;
+    return 1;
+}
+
+static double f8(const unsigned char *p) { /* little-endian float64, as numpy's '<f8' */
+    double d;
+    uint64_t u = 0;
+    for (int i = 7; i >= 0; i--) u = (u << 8) | p[i];
+    memcpy(&d, &u, 8);
+    return d;
+}
+
+static int64_t i8(const unsigned char *p) {
+    uint64_t u = 0;
+    for (int i = 7; i >= 0; i--) u = (u << 8) | p[i];
+    return (int64_t)u;
+}
+
+#define EXACT 9007199254740992LL /* 2^53: int64s up to this compare with a float limit exactly as doubles */
+static int exact(int64_t v) { return -EXACT <= v && v <= EXACT; }
+
+/* does a number obey the plan's rules: finite unless nonfinite, within [lo, hi] when there are limits;
+ * a NaN under limits is left to Python, whose min()/max() treat it by position */
+static int obeys(double v, int nonfinite, int limited, double lo, double hi) {
+    if (isnan(v)) return nonfinite && !limited;
+    if (isinf(v) && !nonfinite) return 0;
+    return !limited || (lo <= v && v <= hi);
+}
+
+static PyObject *frombuffer; /* numpy.frombuffer, set by init() */
+static PyObject *s_append, *s_reshape;
+
+typedef struct {
+    PyObject *name;  /* new reference */
+    PyObject *value; /* new reference, NULL for an entry the process does not read */
+    PyObject *queue; /* borrowed, NULL unless queued */
+    int64_t seq, t_ns;
+    int stream;
+} Entry;
+
+static int64_t mono_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
+/* the checked value of one entry, or NULL (no exception set) when Python must look at it */
+static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
+    long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
+    int nonfinite = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 5));
+    PyObject *plo = PyTuple_GET_ITEM(plan, 6), *phi = PyTuple_GET_ITEM(plan, 7);
+    int limited = plo != Py_None;
+    double lo = limited ? PyFloat_AsDouble(plo) : 0.0, hi = limited ? PyFloat_AsDouble(phi) : 0.0;
+    if (vtype <= A_B1) {
+        int code;
+        const unsigned char *data;
+        Py_ssize_t n;
+        PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
+        Py_ssize_t np = PyBytes_GET_SIZE(prefix);
+        if (!rd_ext(r, &code, &data, &n) || code != 1 || n != PyLong_AsSsize_t(PyTuple_GET_ITEM(plan, 2))
+            || memcmp(data, PyBytes_AS_STRING(prefix), np) != 0)
+            return NULL;
+        const unsigned char *raw = data + np;
+        Py_ssize_t count = vtype == A_B1 ? n - np : (n - np) / 8;
+        if (vtype == A_F8) {
+            for (Py_ssize_t i = 0; i < count; i++)
+                if (!obeys(f8(raw + 8 * i), nonfinite, limited, lo, hi)) return NULL;
+        } else if (vtype == A_I8 && limited) {
+            for (Py_ssize_t i = 0; i < count; i++) {
+                int64_t v = i8(raw + 8 * i);
+                if (!exact(v) || !obeys((double)v, 1, 1, lo, hi)) return NULL;
+            }
+        }
+        Py_ssize_t offset = (const char *)raw - PyBytes_AS_STRING(payload);
+        PyObject *arr = PyObject_CallFunction(frombuffer, "OOnn", payload, PyTuple_GET_ITEM(plan, 3), count, offset);
+        PyObject *shape = PyTuple_GET_ITEM(plan, 4);
+        if (arr != NULL && shape != Py_None) {
+            PyObject *shaped = PyObject_CallMethodOneArg(arr, s_reshape, shape);
+            Py_DECREF(arr);
+            arr = shaped;
+        }
+        return arr; /* NULL with an exception set: a real error */
+    }
+    if (!need(r, 1)) return NULL;
+    unsigned c = *r->p;
+    if (vtype == S_F8) {
+        if (c != 0xcb || !need(r, 9)) return NULL;
+        uint64_t u = be(r->p + 1, 8);
+        double d;
+        memcpy(&d, &u, 8);
+        if (!obeys(d, nonfinite, limited, lo, hi)) return NULL;
+        r->p += 9;
+        return PyFloat_FromDouble(d);
+    }
+    if (vtype == S_I8) {
+        int64_t v;
+        if (!rd_int(r, &v)) return NULL;
+        if (limited && (!exact(v) || !obeys((double)v, 1, 1, lo, hi))) return NULL;
+        return PyLong_FromLongLong(v);
+    }
+    if (vtype == S_B1 && (c == 0xc2 || c == 0xc3)) {
+        r->p++;
+        return PyBool_FromLong(c == 0xc3);
+    }
+    return NULL;
+}
+
+/* the table's (value, t_ns, seq, incarnation, rx_ns) tuple, with a fresh rx_ns */
+static PyObject *row(PyObject *value, int64_t t_ns, int64_t seq, PyObject *inc, int64_t mono) {
+    PyObject *t = PyTuple_New(5);
+    if (t == NULL) return NULL;
+    Py_INCREF(value);
+    PyTuple_SET_ITEM(t, 0, value);
+    PyTuple_SET_ITEM(t, 1, PyLong_FromLongLong(t_ns));
+    PyTuple_SET_ITEM(t, 2, PyLong_FromLongLong(seq));
+    Py_INCREF(inc);
+    PyTuple_SET_ITEM(t, 3, inc);
+    PyTuple_SET_ITEM(t, 4, PyLong_FromLongLong(mono));
+    for (int i = 1; i < 5; i++)
+        if (PyTuple_GET_ITEM(t, i) == NULL) { Py_DECREF(t); return NULL; }
+    return t;
+}
+
+/* the table row's seq if it is of this incarnation, else -1 (seqs start at 1) */
+static int64_t row_seq(PyObject *old, int64_t incarnation) {
+    if (old == NULL || !PyTuple_Check(old) || PyTuple_GET_SIZE(old) != 5) return -1;
+    if (PyLong_AsLongLong(PyTuple_GET_ITEM(old, 3)) != incarnation) { PyErr_Clear(); return -1; }
+    return PyLong_AsLongLong(PyTuple_GET_ITEM(old, 2));
+}
+
+static PyObject *apply(PyObject *self, PyObject *args) {
+    PyObject *payload, *sender, *plans, *table, *queues;
+    long long incarnation;
+    int queue_all;
+    if (!PyArg_ParseTuple(args, "SULO!O!O!p", &payload, &sender, &incarnation, &PyDict_Type, &plans,
+                          &PyDict_Type, &table, &PyDict_Type, &queues, &queue_all))
+        return NULL;
+    Rd r = {(const unsigned char *)PyBytes_AS_STRING(payload),
+            (const unsigned char *)PyBytes_AS_STRING(payload) + PyBytes_GET_SIZE(payload)};
+    Py_ssize_t n, sn, ne;
+    const char *s;
+    int64_t version, inc, frame_seq, t_ns, flags;
+    Py_ssize_t sender_n;
+    const char *sender_s = PyUnicode_AsUTF8AndSize(sender, &sender_n);
+    if (sender_s == NULL) return NULL;
+    if (!rd_array(&r, &n) || n != 7 || !rd_int(&r, &version) || version != 1 || !rd_str(&r, &s, &sn)
+        || sn != sender_n || memcmp(s, sender_s, sn) != 0 || !rd_int(&r, &inc) || inc != incarnation
+        || !rd_int(&r, &frame_seq) || !rd_int(&r, &t_ns) || !rd_int(&r, &flags) || !rd_array(&r, &ne)
+        || ne > MAX_ENTRIES)
+        Py_RETURN_NONE;
+
+    Entry entries[MAX_ENTRIES];
+    Py_ssize_t got = 0;
+    PyObject *result = Py_None; /* borrowed None: the Python path takes the frame */
+    PyObject *inc_obj = NULL;
+    /* pass 1: decode and check every entry; nothing is stored unless all of them pass */
+    for (; got < ne; got++) {
+        Entry *e = &entries[got];
+        e->name = e->value = e->queue = NULL;
+        e->stream = 0;
+        Py_ssize_t four;
+        if (!rd_array(&r, &four) || four != 4 || !rd_str(&r, &s, &sn)) goto done;
+        e->name = PyUnicode_DecodeUTF8(s, sn, "strict");
+        if (e->name == NULL) { PyErr_Clear(); goto done; }
+        if (!rd_int(&r, &e->seq) || !rd_int(&r, &e->t_ns)) goto done;
+        PyObject *plan = PyDict_GetItemWithError(plans, e->name);
+        if (plan == NULL) { PyErr_Clear(); goto done; }  /* unknown: Python says so */
+        if (plan == Py_None) {  /* declared, not read here: skip its value */
+            int code; const unsigned char *d; Py_ssize_t dn; int64_t iv;
+            if (rd_ext(&r, &code, &d, &dn) || rd_int(&r, &iv) || rd_str(&r, &s, &sn)) continue;
+            if (need(&r, 1) && (*r.p == 0xc2 || *r.p == 0xc3)) { r.p++; continue; }
+            if (need(&r, 9) && *r.p == 0xcb) { r.p += 9; continue; }
+            goto done;  /* some other form: the Python path skips it */
+        }
+        if (!PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != 9) goto done;
+        e->value = value_of(&r, payload, plan);
+        if (e->value == NULL) {
+            if (PyErr_Occurred()) result = NULL;
+            goto done;
+        }
+        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 8)) == 1;
+        if (e->stream || queue_all) {
+            e->queue = PyDict_GetItemWithError(queues, e->name);
+            if (e->queue == NULL) { PyErr_Clear(); goto done; }  /* Python makes the queue */
+        }
+        if (e->stream) {  /* a skipped seq since the last sample (in this frame, else the table) means a repair */
+            int64_t prev = -1;
+            for (Py_ssize_t k = got - 1; k >= 0 && prev < 0; k--)
+                if (entries[k].stream && PyUnicode_Compare(entries[k].name, e->name) == 0) prev = entries[k].seq;
+            if (prev < 0) prev = row_seq(PyDict_GetItemWithError(table, e->name), incarnation);
+            if (PyErr_Occurred()) PyErr_Clear();
+            if (prev >= 0 && e->seq > prev + 1) goto done;
+        }
+    }
+    if (r.p != r.end) goto done; /* trailing bytes: msgpack refuses the frame */
+
+    /* pass 2: store, oldest first, as Bus._apply */
+    inc_obj = PyLong_FromLongLong(incarnation);
+    if (inc_obj == NULL) { result = NULL; goto done; }
+    int64_t mono = mono_ns();
+    int changed = 0;
+    for (Py_ssize_t k = 0; k < got; k++) {
+        Entry *e = &entries[k];
+        if (e->value == NULL) continue;
+        PyObject *old = PyDict_GetItemWithError(table, e->name);
+        int64_t old_seq = row_seq(old, incarnation);
+        if (PyErr_Occurred()) PyErr_Clear();
+        PyObject *t;
+        if (old_seq >= 0 && e->seq <= old_seq) {
+            if (e->seq != old_seq) continue;
+            /* the owner confirms the value it holds: only its age is new */
+            t = PyTuple_New(5);
+            if (t == NULL) { result = NULL; goto done; }
+            for (int i = 0; i < 4; i++) {
+                PyObject *item = PyTuple_GET_ITEM(old, i);
+                Py_INCREF(item);
+                PyTuple_SET_ITEM(t, i, item);
+            }
+            PyObject *m = PyLong_FromLongLong(mono);
+            if (m == NULL) { Py_DECREF(t); result = NULL; goto done; }
+            PyTuple_SET_ITEM(t, 4, m);
+            int bad = PyDict_SetItem(table, e->name, t);
+            Py_DECREF(t);
+            if (bad) { result = NULL; goto done; }
+            continue;
+        }
+        t = row(e->value, e->t_ns, e->seq, inc_obj, mono);
+        if (t == NULL) { result = NULL; goto done; }
+        int bad = PyDict_SetItem(table, e->name, t);
+        if (!bad && e->queue != NULL) {
+            PyObject *ok = PyObject_CallMethodOneArg(e->queue, s_append, t);
+            bad = ok == NULL;
+            Py_XDECREF(ok);
+        }
+        Py_DECREF(t);
+        if (bad) { result = NULL; goto done; }
+        changed = 1;
+    }
+    result = Py_BuildValue("(OL)", changed ? Py_True : Py_False, (long long)t_ns);
+
+done:
+    for (Py_ssize_t k = 0; k < got + (got < ne ? 1 : 0) && k < MAX_ENTRIES; k++) {
+        Py_XDECREF(entries[k].name);
+        Py_XDECREF(entries[k].value);
+    }
+    Py_XDECREF(inc_obj);
+    if (result == Py_None) Py_RETURN_NONE;
+    return result;
+}
+
+static PyObject *init(PyObject *self, PyObject *fn) {
+    Py_XDECREF(frombuffer);
+    Py_INCREF(fn);
+    frombuffer = fn;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"apply", apply, METH_VARARGS, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
+     " -> (changed, t_ns), or None for the Python path"},
+    {"init", init, METH_O, "init(numpy.frombuffer)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._rx", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__rx(void) {
+    s_append = PyUnicode_InternFromString("append");
+    s_reshape = PyUnicode_InternFromString("reshape");
+    if (s_append == NULL || s_reshape == NULL) return NULL;
+    return PyModule_Create(&module);
+}

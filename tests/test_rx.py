@@ -1,0 +1,238 @@
+"""dsim/_rx.c, the receive fast path, against the Python path it stands in for (Bus._apply after
+codec.decode_frame): whatever frame it takes, it must store exactly what the Python path stores, and any
+frame the Python path would refuse, even in part, it must leave to it (None, table untouched)."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dsim import bus as dsim_bus
+from dsim import codec
+from dsim.bus import Bus, Peer
+from dsim.spec import Var
+
+rx = dsim_bus._rx
+pytestmark = pytest.mark.skipif(rx is None, reason="dsim._rx is not built (no C compiler at install, or DSIM_PURE_PYTHON)")
+
+INC = 1_700_000_000_000_000_000
+SPECS = [
+    Var("p.a", shape=(12,)),
+    Var("p.s", shape=(3,), kind="stream"),
+    Var("p.m", shape=(2, 3), limits=(-1.0, 1.0)),
+    Var("p.n", shape=(4,), nonfinite=True),
+    Var("p.i", dtype="int64", shape=(5,), limits=(-10, 10)),
+    Var("p.b", dtype="bool", shape=(4,)),
+    Var("p.x"),
+    Var("p.y", limits=(0.0, 2.0)),
+    Var("p.k", dtype="int64"),
+    Var("p.f", dtype="bool"),
+    Var("p.t", dtype="str"),
+    Var("p.big", shape=(100,), limits=(-5.0, 5.0)),
+    Var("p.skip", shape=(3,)),  # declared by the peer, not read here
+]
+READ = [s.name for s in SPECS if s.name != "p.skip"]
+
+
+def make_bus(queue_all: bool = False) -> tuple[Bus, Peer]:
+    b = Bus("s", "me", inputs=READ)
+    specs = {s.name: s for s in SPECS}
+    peer = Peer("p", incarnation=INC, specs=specs,
+                streams=frozenset(n for n, v in specs.items() if v.kind == "stream"))
+    peer.plans = b._plans(specs)
+    b._peers["p"] = peer
+    if queue_all:
+        b.queue_all()
+    b.rejected = []
+    b._reject = b.rejected.append  # the Python path's messages, kept for the comparison
+    return b, peer
+
+
+def python_path(b: Bus, peer: Peer, payload: bytes) -> None:
+    """What Bus._on_frame does with a frame when dsim._rx is not there."""
+    try:
+        frame = codec.decode_frame(payload, b.max_frame_bytes, arrays=False)
+    except codec.FrameError as exc:
+        b.rejected.append(str(exc))
+        return
+    if frame.process != "p" or frame.incarnation != peer.incarnation:
+        b.rejected.append("other process or incarnation")
+        return
+    if b._stream_gap(peer, frame):
+        b.rejected.append("stream gap")
+        return
+    with b._lock:
+        b._apply(peer, frame.incarnation, frame.entries, frame.t_ns)
+
+
+def c_path(b: Bus, peer: Peer, payload: bytes):
+    with b._lock:
+        return rx.apply(payload, "p", peer.incarnation, peer.plans, b._table, b._queues, b._queue_all)
+
+
+def same_value(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+                and a.shape == b.shape and not a.flags.writeable and not b.flags.writeable
+                and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+def same_rows(x: dict, y: dict) -> bool:
+    """Tables equal but for the receive time (rx_ns)."""
+    return x.keys() == y.keys() and all(same_value(x[k][0], y[k][0]) and x[k][1:4] == y[k][1:4] for k in x)
+
+
+def compare(frames: list[bytes], queue_all: bool = False) -> list:
+    """Feed the frames through both paths; the C one falls back to Python where it returns None."""
+    bc, pc = make_bus(queue_all)
+    bp, pp = make_bus(queue_all)
+    taken = []
+    for payload in frames:
+        before = dict(bc._table)
+        got = c_path(bc, pc, payload)
+        taken.append(got)
+        python_path(bp, pp, payload)
+        if got is None:
+            assert same_rows(bc._table, before), "a frame left to Python was partly stored"
+            python_path(bc, pc, payload)
+        else:
+            assert not bp.rejected, f"the C path took a frame that Python refused in part: {bp.rejected}"
+            assert got[1] == codec.decode_frame(payload, arrays=False).t_ns
+        bp.rejected.clear()
+        bc.rejected.clear()
+        assert same_rows(bc._table, bp._table)
+        for name in set(bc._queues) | set(bp._queues):
+            qc, qp = list(bc._queues.get(name, ())), list(bp._queues.get(name, ()))
+            assert len(qc) == len(qp) and all(same_value(a[0], b[0]) and a[1:4] == b[1:4] for a, b in zip(qc, qp))
+    return taken
+
+
+def frame(entries: list, seq: int = 1, process: str = "p", incarnation: int = INC) -> bytes:
+    return codec.encode_frame(process, incarnation, seq, 123_456, 0, entries)
+
+
+def value(spec: Var, k: int):
+    if spec.shape:
+        n = int(np.prod(spec.shape))
+        if spec.dtype == "bool":
+            return np.arange(n).reshape(spec.shape) % 2 == k % 2
+        arr = (np.arange(n) % 3 - 1) * (0.5 if spec.dtype == "float64" else 1) + 0 * k
+        return arr.reshape(spec.shape).astype(spec.numpy_dtype)
+    return {"float64": 0.25 * (k % 4), "int64": k, "bool": k % 2 == 0, "str": f"v{k}"}[spec.dtype]
+
+
+def test_the_usual_frames_take_the_fast_path_and_store_what_python_stores():
+    frames = []
+    for k in range(1, 6):
+        entries = [(s.name, k, 1000 + k, s.encode(value(s, k))[1]) for s in SPECS if s.dtype != "str"]
+        frames.append(frame(entries, seq=k))
+    taken = compare(frames)
+    assert all(t is not None for t in taken[1:]), "the stream's queue is made by Python, then C takes over"
+    assert taken[1][0] is True
+
+
+def test_the_table_keeps_arrays_of_the_spec_read_only_and_reshaped():
+    b, p = make_bus()
+    b._queues["p.s"] = deque(maxlen=10)
+    m = np.array([[0.5, -0.5, 1.0], [0.0, -1.0, 0.25]])
+    assert c_path(b, p, frame([("p.m", 1, 5, codec.wire(m))])) is not None
+    got = b._table["p.m"][0]
+    assert got.shape == (2, 3) and got.dtype == np.float64 and not got.flags.writeable and np.array_equal(got, m)
+
+
+@pytest.mark.parametrize("name, bad", [
+    ("p.a", np.full(12, np.nan)), ("p.a", np.r_[np.inf, np.zeros(11)]), ("p.m", np.full((2, 3), 1.5)),
+    ("p.i", np.array([0, 0, 11, 0, 0])), ("p.y", 2.5), ("p.y", float("nan")), ("p.x", float("inf")),
+    ("p.big", np.r_[np.zeros(99), 6.0]), ("p.a", np.zeros(11)), ("p.a", np.zeros(12, dtype=np.int64)),
+    ("p.x", 1), ("p.k", 1.0), ("p.k", True), ("p.f", 1), ("p.t", "text"), ("p.zz", 1.0),
+])
+def test_a_value_a_rule_may_refuse_goes_to_python_and_nothing_of_its_frame_is_stored(name, bad):
+    good = ("p.a", 1, 5, codec.wire(np.zeros(12)))
+    taken = compare([frame([good, (name, 1, 5, bad if not isinstance(bad, np.ndarray) else codec.wire(bad))])])
+    assert taken == [None]
+
+
+def test_nonfinite_values_are_kept_where_the_spec_allows_them():
+    taken = compare([frame([("p.n", 1, 5, codec.wire(np.array([np.nan, np.inf, -np.inf, 1.0])))])])
+    assert taken[0] is not None
+
+
+def test_other_forms_of_the_same_frame_go_to_python():
+    arr = np.zeros(12)
+    bin32 = msgpack.ExtType(1, b"\x93" + msgpack.packb("<f8") + msgpack.packb([12]) + b"\xc6\x00\x00\x00\x60"
+                            + arr.tobytes())
+    as_list = [1, "p", INC, 1, 5, 0, [["p.a", 1, 5, codec.wire(arr)]]]
+    variants = [
+        codec.pack([1, "p", INC, 1, 5, 0, [["p.a", 1, 5, bin32]]]),  # bin32 instead of bin8: valid, not canonical
+        codec.pack(as_list) + b"\x00",  # trailing byte
+        codec.pack([2, *as_list[1:]]),  # another version
+        codec.pack([1, "q", *as_list[2:]]),  # another sender
+        frame([("p.a", 1, 5, codec.wire(arr))], incarnation=INC + 1),
+        codec.pack([1, "p", INC, 1, 5, 0, {"p.a": 1}]),
+        codec.pack([1, "p", INC, 1, 5, 0, [["p.a", 1, 5]]]),
+        codec.pack([1, "p", INC, True, 5, 0, []]),
+    ]
+    assert compare(variants) == [None] * len(variants)
+
+
+def test_a_stream_gap_goes_to_python_which_repairs_it():
+    s = SPECS[1]
+    b, p = make_bus()
+    b._queues["p.s"] = deque(maxlen=10)
+    assert c_path(b, p, frame([("p.s", 1, 5, s.encode(np.zeros(3))[1]), ("p.s", 2, 6, s.encode(np.ones(3))[1])]))
+    assert c_path(b, p, frame([("p.s", 4, 7, s.encode(np.ones(3))[1])], seq=2)) is None
+    assert c_path(b, p, frame([("p.s", 3, 7, s.encode(np.ones(3))[1])], seq=2)) is not None
+    assert [r[2] for r in b._queues["p.s"]] == [1, 2, 3]
+
+
+def test_old_and_repeated_seqs_as_python_confirm_ages_and_skip_the_old():
+    w = codec.wire(np.zeros(12))
+    frames = [frame([("p.a", 5, 1, w)]), frame([("p.a", 5, 2, w)], 2), frame([("p.a", 3, 3, w)], 3),
+              frame([("p.a", 6, 4, w), ("p.a", 6, 4, w)], 4)]
+    assert all(t is not None for t in compare(frames))
+
+
+def test_queue_all_keeps_every_state_update_too():
+    w = codec.wire(np.zeros(12))
+    taken = compare([frame([("p.a", k, k, w)], k) for k in range(1, 5)], queue_all=True)
+    assert taken[0] is None and all(t is not None for t in taken[1:])
+
+
+# ------------------------------------------------------------------------------------------------ fuzzing
+entry_values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**64 - 1), st.booleans(), st.text(max_size=5),
+    st.binary(max_size=8), st.none(),
+    st.builds(lambda xs: codec.wire(np.array(xs, dtype=np.float64)),
+              st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=0, max_size=14)),
+    st.builds(lambda xs: codec.wire(np.array(xs, dtype=np.int64)), st.lists(st.integers(-20, 20), max_size=6)),
+    st.builds(lambda xs: codec.wire(np.array(xs, dtype=bool)), st.lists(st.booleans(), max_size=5)),
+)
+any_entry = st.tuples(st.sampled_from([s.name for s in SPECS] + ["p.zz", "q.a"]), st.integers(0, 6),
+                      st.integers(-5, 2**64 - 1), entry_values)
+valid_entry = st.builds(lambda s, seq, k: (s.name, seq, 5, s.encode(value(s, k))[1]),
+                        st.sampled_from([s for s in SPECS if s.dtype != "str"]), st.integers(0, 6), st.integers(0, 3))
+entries = st.lists(st.one_of(valid_entry, valid_entry, any_entry), max_size=6)  # ~40 % of frames take the C path
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(entries, min_size=1, max_size=4), st.booleans())
+def test_any_frames_leave_both_paths_with_the_same_table(frames, queue_all):
+    compare([frame(list(e), seq=k + 1) for k, e in enumerate(frames)], queue_all)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.integers(0, 400), st.integers(0, 255))
+def test_cut_or_altered_frames_never_crash_it(junk, cut, byte):
+    good = frame([(s.name, 1, 5, s.encode(value(s, 1))[1]) for s in SPECS[:6]])
+    altered = bytearray(good)
+    altered[cut % len(altered)] = byte
+    compare([junk, good[:cut], bytes(altered), good])
