@@ -29,14 +29,6 @@ from . import codec, keys
 from .codec import FULL, FrameError
 from .spec import NoAnswer, Var, VarError
 
-try:  # the receive fast path in C (dsim/_rx.c); without a compiler at install time, all of it runs in Python
-    from . import _rx
-except ImportError:
-    _rx = None
-if _rx is not None and os.environ.get("DSIM_PURE_PYTHON"):
-    _rx = None
-if _rx is not None:
-    _rx.init(np.frombuffer)
 INT64 = (-(2**63), 2**63 - 1)
 
 log = logging.getLogger("dsim.bus")
@@ -80,7 +72,7 @@ class Peer:
     incarnation: int = -1
     specs: dict[str, Var] = field(default_factory=dict)
     streams: frozenset[str] = frozenset()  # its stream variables that this process reads
-    plans: dict[str, tuple | None] | None = None  # dsim._rx's: name -> Var.rx_plan(), None if not read here
+    plans: dict[str, tuple | None] | None = None  # for dsim._wire.apply: name -> Var.wire_plan, None if not read here
     meta: dict[str, Any] = field(default_factory=dict)
     subscribed: bool = False
     syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
@@ -507,11 +499,11 @@ class Bus:
             if sender == self.process:
                 return
         payload = sample.payload.to_bytes()
-        if _rx is not None and len(payload) <= self.max_frame_bytes:
+        if codec.native is not None and len(payload) <= self.max_frame_bytes:
             with self._lock:
                 peer = self._peers.get(sender)
                 if peer is not None and peer.plans is not None and not peer.syncing:
-                    done = _rx.apply(payload, sender, peer.incarnation, peer.plans, self._table, self._queues,
+                    done = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table, self._queues,
                                      self._queue_all)
                     if done is not None:
                         self._stored(peer, done[0], done[1])
@@ -740,12 +732,12 @@ class Bus:
             self.rx.frames += sum(f.incarnation == peer.incarnation for f in held)
 
     def _plans(self, specs: dict[str, Var]) -> dict[str, tuple | None]:
-        """dsim._rx's plans for a peer's variables: those read here with a fast path, None for those not read."""
+        """dsim._wire.apply's plans for a peer's variables: those read here with a fast path, None for those not read."""
         plans: dict[str, tuple | None] = {}
         for name, spec in specs.items():
             if not self._wants(name):
                 plans[name] = None
-            elif (plan := spec.rx_plan()) is not None:
+            elif (plan := spec.wire_plan) is not None:
                 plans[name] = plan
         return plans
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 from functools import lru_cache, partial
 from math import prod
@@ -15,6 +16,19 @@ ARRAY_EXT = 1
 FULL = 1  # frame flag: a snapshot holding every variable, not just the changed ones
 MAX_FRAME_BYTES = 64 * 1024 * 1024
 _DTYPES = {np.dtype(d).str: np.dtype(d) for d in ("<f8", "<i8", "|b1")}
+
+
+def _native() -> Any:
+    """dsim._wire, the C hot paths (dsim/_wire.c), or None: not built (no C compiler at install time) or turned
+    off by DSIM_PURE_PYTHON=1; everything then runs in Python."""
+    if os.environ.get("DSIM_PURE_PYTHON"):
+        return None
+    try:
+        from . import _wire
+    except ImportError:
+        return None
+    _wire.init(np.frombuffer, np.ndarray, msgpack.ExtType)
+    return _wire
 
 
 class FrameError(ValueError):
@@ -99,6 +113,9 @@ def array_from_ext(code: int, data: bytes) -> np.ndarray:
     except Exception as exc:
         raise FrameError(f"malformed array ({type(exc).__name__}: {exc})") from None
     return arr
+
+
+native = _native()
 
 
 def pack(obj: Any) -> bytes:

@@ -17,7 +17,7 @@ KINDS = ("state", "stream", "blob")
 _NUMPY = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype("bool")}
 _INT64 = (-(2**63), 2**63 - 1)
 _STRUCT = {"float64": "d", "int64": "q"}
-_VTYPE = {"float64": 0, "int64": 1, "bool": 2}  # dsim/_rx.c's value types (+3 for a scalar)
+_VTYPE = {"float64": 0, "int64": 1, "bool": 2}  # dsim/_wire.c's value types (+3 for a scalar)
 FEW = 64  # arrays up to this size are checked on their unpacked numbers: a few µs less than numpy's ufuncs
 
 
@@ -51,6 +51,10 @@ class Var:
     _prefix: bytes = field(default=b"", init=False, repr=False, compare=False)  # codec.array_prefix of the spec
     _wire_len: int = field(default=0, init=False, repr=False, compare=False)
     _numbers: Callable | None = field(default=None, init=False, repr=False, compare=False)  # struct unpack_from
+    # what dsim/_wire.c needs to check, encode and store a value of this spec, None where it has no fast path
+    # (str, bytes, blobs): (vtype, prefix, wire_len, numpy dtype, shape to reshape to or None, nonfinite, low,
+    # high, queued, shape), vtype 0..5 = float64/int64/bool arrays, then scalars
+    wire_plan: tuple | None = field(default=None, init=False, repr=False, compare=False)
     # a float64 scalar without limits: a finite Python float is its canonical value and wire form as it is
     plain: bool = field(default=False, init=False, repr=False, compare=False)
 
@@ -88,16 +92,11 @@ class Var:
             object.__setattr__(self, "_wire_len", len(prefix) + n * self.numpy_dtype.itemsize)
             if self.dtype in _STRUCT and n <= FEW:
                 object.__setattr__(self, "_numbers", struct.Struct(f"<{n}{_STRUCT[self.dtype]}").unpack_from)
-
-    def rx_plan(self) -> tuple | None:
-        """What dsim._rx needs to check and store a received value of this spec, or None where it has no fast
-        path (str, bytes, blobs): (vtype, prefix, wire_len, numpy dtype, shape to reshape to or None,
-        nonfinite, low, high, queued), vtype one of 0..5 = float64/int64/bool arrays, then scalars."""
-        if self.kind == "blob" or self.dtype not in _VTYPE:
-            return None
-        lo, hi = self.limits if self.limits is not None else (None, None)
-        return (_VTYPE[self.dtype] + (0 if self.shape else 3), self._prefix, self._wire_len, self.numpy_dtype,
-                self.shape if len(self.shape) > 1 else None, self.nonfinite, lo, hi, self.kind == "stream")
+        if self.kind != "blob" and self.dtype in _VTYPE:
+            lo, hi = self.limits if self.limits is not None else (None, None)
+            object.__setattr__(self, "wire_plan", (
+                _VTYPE[self.dtype] + (0 if shape else 3), self._prefix, self._wire_len, self.numpy_dtype,
+                shape if len(shape) > 1 else None, self.nonfinite, lo, hi, self.kind == "stream", shape))
 
     @property
     def owner_prefix(self) -> str:
@@ -143,6 +142,10 @@ class Var:
         if not self.shape:
             v = self._validate_scalar(value)
             return v, v
+        if type(value) is np.ndarray and codec.native is not None and self.wire_plan is not None:
+            done = codec.native.encode(self.wire_plan, value)
+            if done is not None:
+                return done
         if type(value) is np.ndarray and value.dtype is self.numpy_dtype and value.shape == self.shape:
             raw = value.tobytes()
             arr = self._checked(raw, 0)

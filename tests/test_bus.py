@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -19,16 +20,29 @@ from tests.procs.allkinds import expected
 N = 300
 
 
+@pytest.fixture(params=["C", "Python"])
+def hot_paths(request, monkeypatch):
+    """Both builds of the hot paths (dsim/_wire.c, and the pure Python one of a machine without a compiler)."""
+    if request.param == "C" and codec.native is None:
+        pytest.skip("dsim._wire is not built")
+    env = dict(os.environ)
+    if request.param == "Python":
+        monkeypatch.setattr(codec, "native", None)
+        env["DSIM_PURE_PYTHON"] = "1"
+    return env
+
+
 @pytest.fixture
-def writer(router, session_name, tmp_path):
-    """The allkinds test process in its own OS process, on the test's router."""
+def writer(router, session_name, tmp_path, hot_paths):
+    """The allkinds test process in its own OS process, on the test's router (with the same hot paths as the
+    test's own buses)."""
     port = router.rsplit(":", 1)[1]
     hosts = write_hosts(tmp_path / "hosts.yaml", f"""\
         rt:
           module: tests.procs.allkinds
           params: {{samples: {N}}}
         """, session=session_name, port=int(port))
-    proc = subprocess.Popen([sys.executable, "-m", "dsim.run", str(hosts), "rt"], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "dsim.run", str(hosts), "rt"], cwd=ROOT, env=hot_paths,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     yield proc
     if proc.poll() is None:

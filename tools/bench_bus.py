@@ -33,7 +33,6 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from dsim import bus as dsim_bus
 from dsim import codec
 from dsim.bus import Bus, Peer, zenoh_config
 from dsim.rate import RateLoop, lower_timer_slack
@@ -556,14 +555,14 @@ def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str,
 
 
 def machine() -> dict[str, Any]:
-    """CPU count and model, load average, platform, versions of python, zenoh, numpy, msgpack; dsim's receive path."""
+    """CPU count and model, load average, platform, versions of python, zenoh, numpy, msgpack; dsim's hot paths."""
     cpuinfo = Path("/proc/cpuinfo")
     lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
     model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "")
     return {"nproc": os.cpu_count(), "cpus_usable": len(os.sched_getaffinity(0)), "cpu": model,
             "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "platform": platform.platform(),
             "python": platform.python_version(),
-            "dsim_receive": "C (dsim/_rx.c)" if dsim_bus._rx is not None else "Python (DSIM_PURE_PYTHON or not built)",
+            "dsim_hot_paths": "C (dsim/_wire.c)" if codec.native is not None else "Python (DSIM_PURE_PYTHON or not built)",
             **{pkg: importlib.metadata.version(pkg) for pkg in ("eclipse-zenoh", "numpy", "msgpack")}}
 
 

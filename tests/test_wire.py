@@ -1,6 +1,8 @@
-"""dsim/_rx.c, the receive fast path, against the Python path it stands in for (Bus._apply after
-codec.decode_frame): whatever frame it takes, it must store exactly what the Python path stores, and any
-frame the Python path would refuse, even in part, it must leave to it (None, table untouched)."""
+"""dsim/_wire.c, the C hot paths, against the Python paths they stand in for.
+
+apply (Bus._apply after codec.decode_frame): whatever frame it takes, it must store exactly what the Python
+path stores, and any frame the Python path would refuse, even in part, it must leave to it (None, table
+untouched). encode (Var.encode of an array): the same table copy and wire bytes as Python's, or None."""
 
 from __future__ import annotations
 
@@ -13,13 +15,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dsim import bus as dsim_bus
 from dsim import codec
 from dsim.bus import Bus, Peer
 from dsim.spec import Var
 
-rx = dsim_bus._rx
-pytestmark = pytest.mark.skipif(rx is None, reason="dsim._rx is not built (no C compiler at install, or DSIM_PURE_PYTHON)")
+rx = codec.native
+pytestmark = pytest.mark.skipif(rx is None, reason="dsim._wire is not built (no C compiler at install, or DSIM_PURE_PYTHON)")
 
 INC = 1_700_000_000_000_000_000
 SPECS = [
@@ -55,7 +56,7 @@ def make_bus(queue_all: bool = False) -> tuple[Bus, Peer]:
 
 
 def python_path(b: Bus, peer: Peer, payload: bytes) -> None:
-    """What Bus._on_frame does with a frame when dsim._rx is not there."""
+    """What Bus._on_frame does with a frame when dsim._wire is not there."""
     try:
         frame = codec.decode_frame(payload, b.max_frame_bytes, arrays=False)
     except codec.FrameError as exc:
@@ -236,3 +237,60 @@ def test_cut_or_altered_frames_never_crash_it(junk, cut, byte):
     altered = bytearray(good)
     altered[cut % len(altered)] = byte
     compare([junk, good[:cut], bytes(altered), good])
+
+
+# ------------------------------------------------------------------------------------------------ encode
+def python_encode(spec: Var, value):
+    """Var.encode without dsim._wire."""
+    native, codec.native = codec.native, None
+    try:
+        return spec.encode(value)
+    finally:
+        codec.native = native
+
+
+def same_encoding(c, p) -> bool:
+    return same_value(c[0], p[0]) and type(c[1]) is type(p[1]) is msgpack.ExtType and c[1] == p[1]
+
+
+ARRAY_SPECS = [s for s in SPECS if s.shape]
+
+
+@pytest.mark.parametrize("spec", ARRAY_SPECS, ids=lambda s: s.name)
+def test_encode_gives_the_table_and_the_wire_what_python_gives(spec):
+    v = value(spec, 1)
+    got = rx.encode(spec.wire_plan, v)
+    assert got is not None and same_encoding(got, python_encode(spec, v))
+    assert same_encoding(spec.encode(v), got)
+    before = got[0].copy()
+    v.flat[0] = not v.flat[0] if spec.dtype == "bool" else v.flat[0] + 1
+    assert np.array_equal(got[0], before), "the table holds a copy, not the caller's array"
+
+
+@pytest.mark.parametrize("bad", [
+    np.zeros(11), np.zeros((12, 1)), np.zeros(24)[::2], np.zeros(12, dtype=np.float32), np.zeros(12, dtype=np.int64),
+    np.r_[np.nan, np.zeros(11)], np.r_[np.zeros(11), -np.inf], np.zeros(12).astype(">f8"), list(range(12)),
+    np.zeros(12).view(np.ma.MaskedArray),
+])
+def test_encode_leaves_any_other_array_to_python(bad):
+    assert rx.encode(SPECS[0].wire_plan, bad) is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(ARRAY_SPECS), st.data())
+def test_encode_agrees_with_python_on_any_array(spec, data):
+    n = int(np.prod(spec.shape))
+    if spec.dtype == "float64":
+        xs = data.draw(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=n, max_size=n))
+    elif spec.dtype == "int64":
+        xs = data.draw(st.lists(st.integers(-2**63, 2**63 - 1), min_size=n, max_size=n))
+    else:
+        xs = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
+    v = np.array(xs, dtype=spec.numpy_dtype).reshape(spec.shape)
+    got = rx.encode(spec.wire_plan, v)
+    try:
+        want = python_encode(spec, v)
+    except Exception:  # noqa: BLE001 - refused: C must leave it to Python
+        assert got is None
+        return
+    assert got is None or same_encoding(got, want)

@@ -1,7 +1,12 @@
-/* dsim._rx: the receive fast path of a live frame (dsim/bus.py, Bus._on_frame), in C.
+/* dsim._wire: the hot paths of the wire format in C, each standing in for a Python one that stays the reference.
+ *
+ * encode(plan, array) is Var.encode of an array (dsim/spec.py): the array checked against the spec's rules,
+ * its wire bytes (the spec's prefix and the raw data) and, as a read-only view of those, the table's copy.
+ * It returns None for anything but a C-contiguous numpy array of the spec's dtype and shape that obeys the
+ * rules; Python then converts or refuses it with its message.
  *
  * apply(payload, sender, incarnation, plans, table, queues, queue_all) decodes a frame (README, "Wire format"),
- * checks every entry against its plan (dsim/spec.py, Var.rx_plan) and stores the values in the table, as
+ * checks every entry against its plan (dsim/spec.py, Var.wire_plan) and stores the values in the table, as
  * Bus._apply does. It only ever takes the common case, all or nothing: a frame it cannot vouch for in full
  * (any msgpack form but the canonical one, a value a rule may refuse, an unknown variable, a stream gap, a
  * queue not made yet, another incarnation) is left untouched and it returns None, and the Python path,
@@ -20,8 +25,9 @@
 
 #define MAX_ENTRIES 512 /* a bigger frame takes the Python path */
 
-/* a plan: (vtype, prefix, wire_len, dtype, shape, nonfinite, lo, hi, queued); see Var.rx_plan */
+/* a plan: (vtype, prefix, wire_len, dtype, reshape, nonfinite, lo, hi, queued, shape); see Var.wire_plan */
 enum { A_F8, A_I8, A_B1, S_F8, S_I8, S_B1 };
+#define PLAN_LEN 10
 
 typedef struct {
     const unsigned char *p, *end;
@@ -143,7 +149,7 @@ static int obeys(double v, int nonfinite, int limited, double lo, double hi) {
     return !limited || (lo <= v && v <= hi);
 }
 
-static PyObject *frombuffer; /* numpy.frombuffer, set by init() */
+static PyObject *frombuffer, *ndarray, *ext_type; /* numpy.frombuffer, numpy.ndarray, msgpack.ExtType: init() */
 static PyObject *s_append, *s_reshape;
 
 typedef struct {
@@ -158,6 +164,33 @@ static int64_t mono_ns(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
+/* do count numbers of an array's raw data obey the rules */
+static int array_obeys(long vtype, const unsigned char *raw, Py_ssize_t count, int nonfinite, int limited, double lo,
+                       double hi) {
+    if (vtype == A_F8) {
+        for (Py_ssize_t i = 0; i < count; i++)
+            if (!obeys(f8(raw + 8 * i), nonfinite, limited, lo, hi)) return 0;
+    } else if (vtype == A_I8 && limited) {
+        for (Py_ssize_t i = 0; i < count; i++) {
+            int64_t v = i8(raw + 8 * i);
+            if (!exact(v) || !obeys((double)v, 1, 1, lo, hi)) return 0;
+        }
+    }
+    return 1;
+}
+
+/* the read-only array of the plan over count numbers of bytes `owner` from offset (NULL: an exception) */
+static PyObject *view(PyObject *owner, Py_ssize_t offset, Py_ssize_t count, PyObject *plan) {
+    PyObject *arr = PyObject_CallFunction(frombuffer, "OOnn", owner, PyTuple_GET_ITEM(plan, 3), count, offset);
+    PyObject *shape = PyTuple_GET_ITEM(plan, 4);
+    if (arr != NULL && shape != Py_None) {
+        PyObject *shaped = PyObject_CallMethodOneArg(arr, s_reshape, shape);
+        Py_DECREF(arr);
+        arr = shaped;
+    }
+    return arr;
 }
 
 /* the checked value of one entry, or NULL (no exception set) when Python must look at it */
@@ -178,24 +211,8 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
             return NULL;
         const unsigned char *raw = data + np;
         Py_ssize_t count = vtype == A_B1 ? n - np : (n - np) / 8;
-        if (vtype == A_F8) {
-            for (Py_ssize_t i = 0; i < count; i++)
-                if (!obeys(f8(raw + 8 * i), nonfinite, limited, lo, hi)) return NULL;
-        } else if (vtype == A_I8 && limited) {
-            for (Py_ssize_t i = 0; i < count; i++) {
-                int64_t v = i8(raw + 8 * i);
-                if (!exact(v) || !obeys((double)v, 1, 1, lo, hi)) return NULL;
-            }
-        }
-        Py_ssize_t offset = (const char *)raw - PyBytes_AS_STRING(payload);
-        PyObject *arr = PyObject_CallFunction(frombuffer, "OOnn", payload, PyTuple_GET_ITEM(plan, 3), count, offset);
-        PyObject *shape = PyTuple_GET_ITEM(plan, 4);
-        if (arr != NULL && shape != Py_None) {
-            PyObject *shaped = PyObject_CallMethodOneArg(arr, s_reshape, shape);
-            Py_DECREF(arr);
-            arr = shaped;
-        }
-        return arr; /* NULL with an exception set: a real error */
+        if (!array_obeys(vtype, raw, count, nonfinite, limited, lo, hi)) return NULL;
+        return view(payload, (const char *)raw - PyBytes_AS_STRING(payload), count, plan);
     }
     if (!need(r, 1)) return NULL;
     unsigned c = *r->p;
@@ -245,6 +262,7 @@ static int64_t row_seq(PyObject *old, int64_t incarnation) {
 }
 
 static PyObject *apply(PyObject *self, PyObject *args) {
+    (void)self;
     PyObject *payload, *sender, *plans, *table, *queues;
     long long incarnation;
     int queue_all;
@@ -288,7 +306,7 @@ static PyObject *apply(PyObject *self, PyObject *args) {
             if (need(&r, 9) && *r.p == 0xcb) { r.p += 9; continue; }
             goto done;  /* some other form: the Python path skips it */
         }
-        if (!PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != 9) goto done;
+        if (!PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN) goto done;
         e->value = value_of(&r, payload, plan);
         if (e->value == NULL) {
             if (PyErr_Occurred()) result = NULL;
@@ -364,23 +382,75 @@ done:
     return result;
 }
 
-static PyObject *init(PyObject *self, PyObject *fn) {
-    Py_XDECREF(frombuffer);
-    Py_INCREF(fn);
-    frombuffer = fn;
+static PyObject *encode(PyObject *self, PyObject *args) {
+    PyObject *plan, *value;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O", &PyTuple_Type, &plan, &value)) return NULL;
+    if (PyTuple_GET_SIZE(plan) != PLAN_LEN || (PyObject *)Py_TYPE(value) != ndarray || PY_BIG_ENDIAN) Py_RETURN_NONE;
+    long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
+    PyObject *shape = PyTuple_GET_ITEM(plan, 9);
+    if (vtype > A_B1 || !PyTuple_Check(shape)) Py_RETURN_NONE;
+    Py_buffer b;
+    if (PyObject_GetBuffer(value, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) { PyErr_Clear(); Py_RETURN_NONE; }
+    PyObject *result = Py_None;
+    const char *f = b.format ? b.format : "B";
+    if (f[0] == '<' || f[0] == '=' || f[0] == '@') f++;
+    int dtype_ok = vtype == A_F8 ? (f[0] == 'd' && b.itemsize == 8)
+                 : vtype == A_I8 ? ((f[0] == 'l' || f[0] == 'q') && b.itemsize == 8)
+                 : (f[0] == '?' && b.itemsize == 1);
+    int shape_ok = dtype_ok && f[1] == 0 && b.ndim == PyTuple_GET_SIZE(shape);
+    for (int i = 0; shape_ok && i < b.ndim; i++)
+        shape_ok = b.shape[i] == PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i));
+    Py_ssize_t count = b.len / b.itemsize;
+    PyObject *plo = PyTuple_GET_ITEM(plan, 6);
+    int limited = plo != Py_None;
+    if (shape_ok && array_obeys(vtype, b.buf, count, PyObject_IsTrue(PyTuple_GET_ITEM(plan, 5)), limited,
+                                limited ? PyFloat_AsDouble(plo) : 0.0,
+                                limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 7)) : 0.0)) {
+        PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
+        Py_ssize_t np = PyBytes_GET_SIZE(prefix);
+        PyObject *wire = PyBytes_FromStringAndSize(NULL, np + b.len);
+        PyObject *arr = NULL, *ext = NULL;
+        if (wire != NULL) {
+            memcpy(PyBytes_AS_STRING(wire), PyBytes_AS_STRING(prefix), np);
+            memcpy(PyBytes_AS_STRING(wire) + np, b.buf, b.len);
+            arr = view(wire, np, count, plan);
+            /* msgpack.ExtType(1, wire) as tuple.__new__ makes it, without ExtType's argument checks */
+            PyObject *fields = Py_BuildValue("((iO))", 1, wire);
+            if (arr != NULL && fields != NULL) ext = PyTuple_Type.tp_new((PyTypeObject *)ext_type, fields, NULL);
+            Py_XDECREF(fields);
+            Py_DECREF(wire);
+        }
+        result = arr != NULL && ext != NULL ? PyTuple_Pack(2, arr, ext) : NULL;
+        Py_XDECREF(arr);
+        Py_XDECREF(ext);
+    }
+    PyBuffer_Release(&b);
+    if (result == Py_None) Py_RETURN_NONE;
+    return result;
+}
+
+static PyObject *init(PyObject *self, PyObject *args) {
+    (void)self;
+    PyObject *fb, *nd, *ext;
+    if (!PyArg_ParseTuple(args, "OOO!", &fb, &nd, &PyType_Type, &ext)) return NULL;
+    Py_XSETREF(frombuffer, Py_NewRef(fb));
+    Py_XSETREF(ndarray, Py_NewRef(nd));
+    Py_XSETREF(ext_type, Py_NewRef(ext));
     Py_RETURN_NONE;
 }
 
 static PyMethodDef methods[] = {
     {"apply", apply, METH_VARARGS, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
      " -> (changed, t_ns), or None for the Python path"},
-    {"init", init, METH_O, "init(numpy.frombuffer)"},
+    {"encode", encode, METH_VARARGS, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
+    {"init", init, METH_VARARGS, "init(numpy.frombuffer, numpy.ndarray, msgpack.ExtType)"},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._rx", NULL, -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._wire", NULL, -1, methods, NULL, NULL, NULL, NULL};
 
-PyMODINIT_FUNC PyInit__rx(void) {
+PyMODINIT_FUNC PyInit__wire(void) {
     s_append = PyUnicode_InternFromString("append");
     s_reshape = PyUnicode_InternFromString("reshape");
     if (s_append == NULL || s_reshape == NULL) return NULL;
