@@ -13,7 +13,7 @@ from processes.balance.frame import to_balance
 from processes.optimiser.cost import J
 from processes.optimiser.domain import Domain
 from processes.optimiser.reduction import AREA_M2, JigPolar, coefficients, dynamic_pressure
-from processes.optimiser.report import PAPER_TABLE3, load_run, replay, write_report
+from processes.optimiser.report import PAPER_TABLE3, best_index, load_run, replay, write_report
 from processes.optimiser.search import search
 from processes.optimiser.wander import wander
 from processes.trainer.buffer import ReplayBuffer
@@ -141,20 +141,34 @@ def test_every_file_is_written(report):
         assert (text in md) == (text != "not run"), text
 
 
-def test_best_sample_is_the_lowest_cost_measurement(report, template):
+def test_best_sample_is_the_measured_point_the_final_model_rates_lowest(report, template):
     _, summary = report
     samples, points = template[1]["samples"], template[1]["points"]
+    model, domain = template[1]["model"], template[1]["domain"]
     opt = [s for s in samples if s["phase"] == "optimisation"]
-    k = int(np.argmin(J(np.array([s["CL"] for s in opt]), np.array([s["CD"] for s in opt]), 0.65)))
+    p = model.predict(domain.normalise(np.array([[s["alpha"], *s["u_cmd"]] for s in opt])))
+    k = int(np.argmin(J(p[:, 0], p[:, 1], 0.65)))
     best = summary["best"]["0.65"]
     assert best["i"] == opt[k]["i"] and best["iteration"] == k + 1 and best["iterations"] == 5
-    assert best["CL"] == opt[k]["CL"] and best["CD"] == opt[k]["CD"]
+    assert best["rated_by"] == "model" and [best["CL_model"], best["CD_model"]] == pytest.approx(p[k])
+    assert best["CL"] == opt[k]["CL"] and best["CD"] == opt[k]["CD"]  # the table shows its readings
     assert best["CL_error"] == pytest.approx(abs(opt[k]["CL"] - 0.65))
     polar = JigPolar.fit([p["CL"] for p in points], [p["CD"] for p in points])
     assert best["reduction_pct"] == pytest.approx(100 * (1 - opt[k]["CD"] / float(polar(opt[k]["CL"]))))
     assert summary["samples"] == {"baseline": 15, "wandering": 40, "optimisation": 5}
     assert summary["eps"] == EPS_HAT
     assert summary["duration_s"] == pytest.approx(2.0 * 59 + 1.9)
+
+
+def test_best_index_rates_readings_or_the_model():
+    samples = [{"alpha": 1.0, "u_cmd": [0.0] * 5, "CL": 0.65, "CD": 0.050},  # the luckiest reading
+               {"alpha": 2.0, "u_cmd": [1.0] * 5, "CL": 0.65, "CD": 0.060},
+               {"alpha": 3.0, "u_cmd": [2.0] * 5, "CL": 0.80, "CD": 0.055}]  # low drag, far from CLt
+    assert best_index(samples, 0.65) == 0
+
+    def model(x):  # a model that believes the second point is the best
+        return np.array([[0.65, 0.070], [0.65, 0.052], [0.80, 0.040]])[np.searchsorted([1.0, 2.0, 3.0], x[:, 0])]
+    assert best_index(samples, 0.65, model) == 1
 
 
 def test_table3_is_consistent_with_the_polar_and_the_model(report, template):

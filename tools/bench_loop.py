@@ -11,9 +11,10 @@ over the domain's alpha, --wandering pseudo-random samples (wander.py), each tra
 does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
 --paper-model: the networks alone); then --iterations optimisation samples at --clt, each the search's optimum on
 the newest model (search.py defaults), measured and trained on. Reported per seed: the true drag
-reduction of the best measured sample (report.best_index) and of the last one, as a share of the
+reduction of the best measured sample (report.best_index, with the final model) and of the last one, as a share of the
 plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
-CD, negative: optimistic). It separates the algorithm from the rig: what it shows, the experiment
+CD, negative: optimistic). "best" is rated by the final model, as the report does; "best_by_readings" by
+the sample's own readings. It separates the algorithm from the rig: what it shows, the experiment
 cannot beat. One JSON object; progress on stderr.
 """
 
@@ -101,12 +102,15 @@ def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, opt
         if m is None:
             continue
         (CL, CD), (CL_true, CD_true) = m
-        samples.append({"CL": float(CL), "CD": float(CD), "CL_true": float(CL_true), "CD_true": float(CD_true)})
+        samples.append({"CL": float(CL), "CD": float(CD), "CL_true": float(CL_true), "CD_true": float(CD_true),
+                        "alpha": float(r.x[0]), "u_cmd": r.x[1:].tolist()})
         errors.append(100.0 * (r.CD / CD_true - 1.0))
         trainer.add(r.x, m[0])
     out = {"model_CD_error_pct_median": round(float(np.median(errors)), 2),
            "model_CD_error_pct_last": round(errors[-1], 2)}
-    for label, s in (("best", samples[best_index(samples, a.clt)]), ("last", samples[-1])):
+    final = physical_predict(trainer.model, domain)
+    for label, s in (("best", samples[best_index(samples, a.clt, final)]),
+                     ("best_by_readings", samples[best_index(samples, a.clt)]), ("last", samples[-1])):
         try:
             red = jig_reduction(plant, s["CL_true"], s["CD_true"])
         except TrimError:

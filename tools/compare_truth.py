@@ -8,9 +8,9 @@ The experiment never sees the simulation's truth; this tool, run after it, does.
 of the run (the windtunnel's plant parameters and the turntable's hidden eps_true) it writes
 RUN_DIR/truth.json: eps_true; for each CLt of the run's optimisation phases, the plant's true optimum
 in the optimiser's own space (processes/windtunnel/optimum.py, alpha trimmed, at the run's mean V and
-rho); and the truth of the best measured sample (as the report picks it, report.best_index): the
-plant at the true alpha psi + eps_true with its commanded shape, its CL, CD and drag reduction
-against the true jig wing at the same CL. Then it re-writes the report with that section.
+rho); and the truth of the best measured sample (as the report picks it: report.best_index with the
+run's final model): the plant at the true alpha psi + eps_true with its commanded shape, its CL, CD and
+drag reduction against the true jig wing at the same CL. Then it re-writes the report with that section.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dsim.config import ConfigError, load  # noqa: E402
-from processes.optimiser.report import best_index, load_run, write_report  # noqa: E402
+from processes.optimiser.report import best_index, final_predict, load_run, write_report  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import Plant  # noqa: E402
 from processes.windtunnel.sim import WindTunnel  # noqa: E402
@@ -60,7 +60,7 @@ def truth(run_dir: Path, plant: Plant, eps_true: float) -> dict:
     if opt:
         CLt = float(opt[0]["CLt"])
         first = [s for s in opt if float(s["CLt"]) == CLt]
-        best = first[best_index(first, CLt)]
+        best = first[best_index(first, CLt, final_predict(run))]
         a = plant.evaluate(best["psi"] + eps_true, np.array(best["z_ref"]), best["V"], best["rho"])
         jig = plant.trim(a.CL, np.zeros(len(plant.y_act)), best["V"], best["rho"])
         best_true = {"i": best["i"], "CLt": CLt, "CL": a.CL, "CD": a.CD, "alpha": best["psi"] + eps_true,

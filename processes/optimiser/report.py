@@ -307,23 +307,41 @@ def _optimisation(run: Run) -> dict[float, list[dict]]:
     return groups
 
 
-def best_index(samples: Sequence[dict], CLt: float) -> int:
-    """Which of an optimisation phase's measured samples is its best: the lowest eq. 3 cost J(CL, CD, CLt)."""
-    return int(np.argmin(J(np.array([s["CL"] for s in samples]), np.array([s["CD"] for s in samples]), CLt)))
+def best_index(samples: Sequence[dict], CLt: float, predict: Callable[[np.ndarray], np.ndarray] | None = None) -> int:
+    """Which of an optimisation phase's measured samples is its best: the lowest eq. 3 cost J(CL, CD, CLt).
+
+    With `predict` (the final model, physical (n, dim) -> (n, 2), trained on every measurement, these
+    included), J is the model's at the measured points: the fit averages the balance's scatter out, where
+    one reading carries all of it, and the lowest of 15 noisy readings is as much the luckiest as the best
+    (the usual recommendation of noisy black-box optimisation). Without, J of the readings themselves."""
+    if predict is not None:
+        CL, CD = predict(np.array([[s["alpha"], *s["u_cmd"]] for s in samples], float)).T
+    else:
+        CL, CD = np.array([s["CL"] for s in samples]), np.array([s["CD"] for s in samples])
+    return int(np.argmin(J(CL, CD, CLt)))
 
 
-def _best(groups: dict[float, list[dict]], polar: JigPolar | None) -> dict[str, dict]:
+def final_predict(run: Run) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The run's final model as `best_index` rates samples with it (None without model.npz)."""
+    model, domain = run.model, run.domain
+    return None if model is None else (lambda X: model.predict(domain.normalise(X)))
+
+
+def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
+          predict: Callable[[np.ndarray], np.ndarray] | None) -> dict[str, dict]:
     """Per CLt, the best measured sample (`best_index`), with its drag reduction at its CL."""
     out = {}
     for CLt, ss in groups.items():
-        k = best_index(ss, CLt)
+        k = best_index(ss, CLt, predict)
         s = ss[k]
         CL, CD = s["CL"], s["CD"]
+        rated = predict(np.array([[s["alpha"], *s["u_cmd"]]], float))[0] if predict else (math.nan, math.nan)
         out[_key(CLt)] = {"CLt": CLt, "i": s["i"], "iteration": k + 1, "iterations": len(ss), "alpha": s["alpha"],
                           "u": s["u_cmd"], "CL": CL, "CD": CD, "CL_error": abs(CL - CLt),
                           "LD": float(np.divide(CL, CD)), "CD_jig": float(_jig(polar, CL)),
                           "reduction_pct": _pct(drag_reduction(CL, CD, polar)) if polar else math.nan,
-                          "in_band": abs(CL - CLt) <= CL_BAND}
+                          "in_band": abs(CL - CLt) <= CL_BAND, "rated_by": "model" if predict else "measurement",
+                          "CL_model": float(rated[0]), "CD_model": float(rated[1])}
     return out
 
 
@@ -612,7 +630,7 @@ def write_report(run_dir: str | Path, CLts: Sequence[float] = (0.35, 0.50, 0.65,
     d = run.dir
     polar = _polar(run)
     groups = _optimisation(run)
-    best = _best(groups, polar)
+    best = _best(groups, polar, final_predict(run))
     eps = run.misalignment["eps"] if run.misalignment else (run.baseline["eps"] if run.baseline else None)
     table2 = table3 = None
     if run.model is not None:
@@ -685,15 +703,19 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
     if not s["best"]:
         md.append("not run")
     else:
-        md += ["Best measured sample per CLt (lowest eq. 3 cost); drag reduction against the jig polar at its CL.",
+        rated = ("as the final model rates the measured points" if any(b["rated_by"] == "model" for b in s["best"].values())
+                 else "of the readings")
+        md += [f"Best measured sample per CLt (lowest eq. 3 cost, {rated}); its readings, their drag reduction "
+               "against the jig polar at its CL, and the final model's CL and CD there.",
                "", ("| CLt | iterations | best (iteration, sample) | alpha [deg] | CL | CD | abs(CL − CLt) | L/D | "
-                    "CD reduction [%] | paper (§VI-C) |"), "|---|---|---|---|---|---|---|---|---|---|"]
+                    "CD reduction [%] | model CL, CD | paper (§VI-C) |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
         for key, b in s["best"].items():
             paper = PAPER_BEST.get(round(b["CLt"], 6))
             ref = "–" if paper is None else f"CL {paper[0]}, L/D {paper[1]}, {paper[2]}%"
             md.append(f"| {key} | {b['iterations']} | {b['iteration']} (i = {b['i']}) | {_f(b['alpha'], '+.2f')} | "
                       f"{_f(b['CL'], '.4f')} | {_f(b['CD'], '.5f')} | {_f(b['CL_error'], '.4f')} | "
-                      f"{_f(b['LD'], '.2f')} | {_f(b['reduction_pct'], '.1f')} | {ref} |")
+                      f"{_f(b['LD'], '.2f')} | {_f(b['reduction_pct'], '.1f')} | "
+                      f"{_f(b['CL_model'], '.4f')}, {_f(b['CD_model'], '.5f')} | {ref} |")
         md += ["", "![Fig. 13: optimisation iterations](fig13_iterations.png)", "",
                "![Fig. 14: best measured shape](fig14_best_shape.png)"]
     md += ["", "## Onboard model (Fig. 16, Table II)", ""]
