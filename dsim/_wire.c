@@ -17,7 +17,9 @@
  * the GIL, so no other thread sees a frame half stored.
  */
 #define PY_SSIZE_T_CLEAN
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <Python.h>
+#include <numpy/arrayobject.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -25,9 +27,9 @@
 
 #define MAX_ENTRIES 512 /* a bigger frame takes the Python path */
 
-/* a plan: (vtype, prefix, wire_len, dtype, reshape, nonfinite, lo, hi, queued, shape); see Var.wire_plan */
+/* a plan: (vtype, prefix, wire_len, dtype, nonfinite, lo, hi, queued, shape); see Var.wire_plan */
 enum { A_F8, A_I8, A_B1, S_F8, S_I8, S_B1 };
-#define PLAN_LEN 10
+#define PLAN_LEN 9
 
 typedef struct {
     const unsigned char *p, *end;
@@ -149,8 +151,8 @@ static int obeys(double v, int nonfinite, int limited, double lo, double hi) {
     return !limited || (lo <= v && v <= hi);
 }
 
-static PyObject *frombuffer, *ndarray, *ext_type; /* numpy.frombuffer, numpy.ndarray, msgpack.ExtType: init() */
-static PyObject *s_append, *s_reshape;
+static PyObject *ext_type; /* msgpack.ExtType: init() */
+static PyObject *s_append;
 
 typedef struct {
     PyObject *name;  /* new reference */
@@ -181,23 +183,29 @@ static int array_obeys(long vtype, const unsigned char *raw, Py_ssize_t count, i
     return 1;
 }
 
-/* the read-only array of the plan over count numbers of bytes `owner` from offset (NULL: an exception) */
-static PyObject *view(PyObject *owner, Py_ssize_t offset, Py_ssize_t count, PyObject *plan) {
-    PyObject *arr = PyObject_CallFunction(frombuffer, "OOnn", owner, PyTuple_GET_ITEM(plan, 3), count, offset);
-    PyObject *shape = PyTuple_GET_ITEM(plan, 4);
-    if (arr != NULL && shape != Py_None) {
-        PyObject *shaped = PyObject_CallMethodOneArg(arr, s_reshape, shape);
-        Py_DECREF(arr);
-        arr = shaped;
-    }
+/* the read-only array of the plan (its dtype and shape) over the bytes of `owner` from offset, which it keeps
+ * alive (NULL: an exception); numpy's C API, at a fifth of the cost of calling numpy.frombuffer */
+static PyObject *view(PyObject *owner, Py_ssize_t offset, PyObject *plan) {
+    PyObject *shape = PyTuple_GET_ITEM(plan, 8);
+    npy_intp dims[NPY_MAXDIMS];
+    int ndim = (int)PyTuple_GET_SIZE(shape);
+    if (ndim > NPY_MAXDIMS) { PyErr_SetString(PyExc_ValueError, "too many dimensions"); return NULL; }
+    for (int i = 0; i < ndim; i++) dims[i] = PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i));
+    PyArray_Descr *descr = (PyArray_Descr *)PyTuple_GET_ITEM(plan, 3);
+    Py_INCREF(descr); /* stolen by PyArray_NewFromDescr */
+    PyObject *arr = PyArray_NewFromDescr(&PyArray_Type, descr, ndim, dims, NULL, PyBytes_AS_STRING(owner) + offset,
+                                         0 /* flags: read-only; numpy works out contiguity and alignment */, NULL);
+    if (arr == NULL) return NULL;
+    Py_INCREF(owner);
+    if (PyArray_SetBaseObject((PyArrayObject *)arr, owner) < 0) { Py_DECREF(arr); return NULL; }
     return arr;
 }
 
 /* the checked value of one entry, or NULL (no exception set) when Python must look at it */
 static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
     long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
-    int nonfinite = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 5));
-    PyObject *plo = PyTuple_GET_ITEM(plan, 6), *phi = PyTuple_GET_ITEM(plan, 7);
+    int nonfinite = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4));
+    PyObject *plo = PyTuple_GET_ITEM(plan, 5), *phi = PyTuple_GET_ITEM(plan, 6);
     int limited = plo != Py_None;
     double lo = limited ? PyFloat_AsDouble(plo) : 0.0, hi = limited ? PyFloat_AsDouble(phi) : 0.0;
     if (vtype <= A_B1) {
@@ -212,7 +220,7 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
         const unsigned char *raw = data + np;
         Py_ssize_t count = vtype == A_B1 ? n - np : (n - np) / 8;
         if (!array_obeys(vtype, raw, count, nonfinite, limited, lo, hi)) return NULL;
-        return view(payload, (const char *)raw - PyBytes_AS_STRING(payload), count, plan);
+        return view(payload, (const char *)raw - PyBytes_AS_STRING(payload), plan);
     }
     if (!need(r, 1)) return NULL;
     unsigned c = *r->p;
@@ -254,11 +262,18 @@ static PyObject *row(PyObject *value, int64_t t_ns, int64_t seq, PyObject *inc, 
     return t;
 }
 
-/* the table row's seq if it is of this incarnation, else -1 (seqs start at 1) */
-static int64_t row_seq(PyObject *old, int64_t incarnation) {
-    if (old == NULL || !PyTuple_Check(old) || PyTuple_GET_SIZE(old) != 5) return -1;
-    if (PyLong_AsLongLong(PyTuple_GET_ITEM(old, 3)) != incarnation) { PyErr_Clear(); return -1; }
-    return PyLong_AsLongLong(PyTuple_GET_ITEM(old, 2));
+/* is the table row of this incarnation: 1 with its seq in *seq, 0 if not (or no row), -1 if its seq is
+ * past int64 (stored by the Python path, which takes any msgpack int): then Python must decide */
+static int row_seq(PyObject *old, int64_t incarnation, int64_t *seq) {
+    if (old == NULL || !PyTuple_Check(old) || PyTuple_GET_SIZE(old) != 5) return 0;
+    int overflow;
+    if (PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(old, 3), &overflow) != incarnation || overflow) {
+        PyErr_Clear();
+        return 0;
+    }
+    *seq = PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(old, 2), &overflow);
+    if (overflow || PyErr_Occurred()) { PyErr_Clear(); return -1; }
+    return 1;
 }
 
 static PyObject *apply(PyObject *self, PyObject *args) {
@@ -312,18 +327,31 @@ static PyObject *apply(PyObject *self, PyObject *args) {
             if (PyErr_Occurred()) result = NULL;
             goto done;
         }
-        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 8)) == 1;
+        {  /* a row whose seq is past int64 (the Python path stored it): Python compares with it */
+            int64_t unused;
+            PyObject *old = PyDict_GetItemWithError(table, e->name);
+            if ((old == NULL && PyErr_Occurred()) || row_seq(old, incarnation, &unused) < 0) { PyErr_Clear(); goto done; }
+        }
+        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
         if (e->stream || queue_all) {
             e->queue = PyDict_GetItemWithError(queues, e->name);
             if (e->queue == NULL) { PyErr_Clear(); goto done; }  /* Python makes the queue */
         }
         if (e->stream) {  /* a skipped seq since the last sample (in this frame, else the table) means a repair */
-            int64_t prev = -1;
-            for (Py_ssize_t k = got - 1; k >= 0 && prev < 0; k--)
-                if (entries[k].stream && PyUnicode_Compare(entries[k].name, e->name) == 0) prev = entries[k].seq;
-            if (prev < 0) prev = row_seq(PyDict_GetItemWithError(table, e->name), incarnation);
-            if (PyErr_Occurred()) PyErr_Clear();
-            if (prev >= 0 && e->seq > prev + 1) goto done;
+            int64_t prev = 0;
+            int known = 0;
+            for (Py_ssize_t k = got - 1; k >= 0 && !known; k--)
+                if (entries[k].stream && PyUnicode_Compare(entries[k].name, e->name) == 0) {
+                    prev = entries[k].seq;
+                    known = 1;
+                }
+            if (!known) {
+                PyObject *old = PyDict_GetItemWithError(table, e->name);
+                if (old == NULL && PyErr_Occurred()) { PyErr_Clear(); goto done; }
+                known = row_seq(old, incarnation, &prev);
+                if (known < 0) goto done;
+            }
+            if (known && e->seq > prev + 1) goto done;
         }
     }
     if (r.p != r.end) goto done; /* trailing bytes: msgpack refuses the frame */
@@ -337,10 +365,11 @@ static PyObject *apply(PyObject *self, PyObject *args) {
         Entry *e = &entries[k];
         if (e->value == NULL) continue;
         PyObject *old = PyDict_GetItemWithError(table, e->name);
-        int64_t old_seq = row_seq(old, incarnation);
-        if (PyErr_Occurred()) PyErr_Clear();
+        if (old == NULL && PyErr_Occurred()) { result = NULL; goto done; }
+        int64_t old_seq = 0;
+        int known = row_seq(old, incarnation, &old_seq);
         PyObject *t;
-        if (old_seq >= 0 && e->seq <= old_seq) {
+        if (known && e->seq <= old_seq) {
             if (e->seq != old_seq) continue;
             /* the owner confirms the value it holds: only its age is new */
             t = PyTuple_New(5);
@@ -386,9 +415,9 @@ static PyObject *encode(PyObject *self, PyObject *args) {
     PyObject *plan, *value;
     (void)self;
     if (!PyArg_ParseTuple(args, "O!O", &PyTuple_Type, &plan, &value)) return NULL;
-    if (PyTuple_GET_SIZE(plan) != PLAN_LEN || (PyObject *)Py_TYPE(value) != ndarray || PY_BIG_ENDIAN) Py_RETURN_NONE;
+    if (PyTuple_GET_SIZE(plan) != PLAN_LEN || Py_TYPE(value) != &PyArray_Type || PY_BIG_ENDIAN) Py_RETURN_NONE;
     long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
-    PyObject *shape = PyTuple_GET_ITEM(plan, 9);
+    PyObject *shape = PyTuple_GET_ITEM(plan, 8);
     if (vtype > A_B1 || !PyTuple_Check(shape)) Py_RETURN_NONE;
     Py_buffer b;
     if (PyObject_GetBuffer(value, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) { PyErr_Clear(); Py_RETURN_NONE; }
@@ -402,11 +431,11 @@ static PyObject *encode(PyObject *self, PyObject *args) {
     for (int i = 0; shape_ok && i < b.ndim; i++)
         shape_ok = b.shape[i] == PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i));
     Py_ssize_t count = b.len / b.itemsize;
-    PyObject *plo = PyTuple_GET_ITEM(plan, 6);
+    PyObject *plo = PyTuple_GET_ITEM(plan, 5);
     int limited = plo != Py_None;
-    if (shape_ok && array_obeys(vtype, b.buf, count, PyObject_IsTrue(PyTuple_GET_ITEM(plan, 5)), limited,
+    if (shape_ok && array_obeys(vtype, b.buf, count, PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)), limited,
                                 limited ? PyFloat_AsDouble(plo) : 0.0,
-                                limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 7)) : 0.0)) {
+                                limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0)) {
         PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
         Py_ssize_t np = PyBytes_GET_SIZE(prefix);
         PyObject *wire = PyBytes_FromStringAndSize(NULL, np + b.len);
@@ -414,7 +443,7 @@ static PyObject *encode(PyObject *self, PyObject *args) {
         if (wire != NULL) {
             memcpy(PyBytes_AS_STRING(wire), PyBytes_AS_STRING(prefix), np);
             memcpy(PyBytes_AS_STRING(wire) + np, b.buf, b.len);
-            arr = view(wire, np, count, plan);
+            arr = view(wire, np, plan);
             /* msgpack.ExtType(1, wire) as tuple.__new__ makes it, without ExtType's argument checks */
             PyObject *fields = Py_BuildValue("((iO))", 1, wire);
             if (arr != NULL && fields != NULL) ext = PyTuple_Type.tp_new((PyTypeObject *)ext_type, fields, NULL);
@@ -430,12 +459,9 @@ static PyObject *encode(PyObject *self, PyObject *args) {
     return result;
 }
 
-static PyObject *init(PyObject *self, PyObject *args) {
+static PyObject *init(PyObject *self, PyObject *ext) {
     (void)self;
-    PyObject *fb, *nd, *ext;
-    if (!PyArg_ParseTuple(args, "OOO!", &fb, &nd, &PyType_Type, &ext)) return NULL;
-    Py_XSETREF(frombuffer, Py_NewRef(fb));
-    Py_XSETREF(ndarray, Py_NewRef(nd));
+    if (!PyType_Check(ext)) { PyErr_SetString(PyExc_TypeError, "init(msgpack.ExtType)"); return NULL; }
     Py_XSETREF(ext_type, Py_NewRef(ext));
     Py_RETURN_NONE;
 }
@@ -444,7 +470,7 @@ static PyMethodDef methods[] = {
     {"apply", apply, METH_VARARGS, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
      " -> (changed, t_ns), or None for the Python path"},
     {"encode", encode, METH_VARARGS, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
-    {"init", init, METH_VARARGS, "init(numpy.frombuffer, numpy.ndarray, msgpack.ExtType)"},
+    {"init", init, METH_O, "init(msgpack.ExtType)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -452,7 +478,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._wire", NULL, -
 
 PyMODINIT_FUNC PyInit__wire(void) {
     s_append = PyUnicode_InternFromString("append");
-    s_reshape = PyUnicode_InternFromString("reshape");
-    if (s_append == NULL || s_reshape == NULL) return NULL;
+    if (s_append == NULL) return NULL;
+    import_array();
     return PyModule_Create(&module);
 }

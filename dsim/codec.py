@@ -27,7 +27,7 @@ def _native() -> Any:
         from . import _wire
     except ImportError:
         return None
-    _wire.init(np.frombuffer, np.ndarray, msgpack.ExtType)
+    _wire.init(msgpack.ExtType)
     return _wire
 
 

@@ -52,8 +52,8 @@ class Var:
     _wire_len: int = field(default=0, init=False, repr=False, compare=False)
     _numbers: Callable | None = field(default=None, init=False, repr=False, compare=False)  # struct unpack_from
     # what dsim/_wire.c needs to check, encode and store a value of this spec, None where it has no fast path
-    # (str, bytes, blobs): (vtype, prefix, wire_len, numpy dtype, shape to reshape to or None, nonfinite, low,
-    # high, queued, shape), vtype 0..5 = float64/int64/bool arrays, then scalars
+    # (str, bytes, blobs): (vtype, prefix, wire_len, numpy dtype, nonfinite, low, high, queued, shape), vtype
+    # 0..5 = float64/int64/bool arrays, then scalars
     wire_plan: tuple | None = field(default=None, init=False, repr=False, compare=False)
     # a float64 scalar without limits: a finite Python float is its canonical value and wire form as it is
     plain: bool = field(default=False, init=False, repr=False, compare=False)
@@ -96,7 +96,7 @@ class Var:
             lo, hi = self.limits if self.limits is not None else (None, None)
             object.__setattr__(self, "wire_plan", (
                 _VTYPE[self.dtype] + (0 if shape else 3), self._prefix, self._wire_len, self.numpy_dtype,
-                shape if len(shape) > 1 else None, self.nonfinite, lo, hi, self.kind == "stream", shape))
+                self.nonfinite, lo, hi, self.kind == "stream", shape))
 
     @property
     def owner_prefix(self) -> str:

@@ -294,3 +294,10 @@ def test_encode_agrees_with_python_on_any_array(spec, data):
         assert got is None
         return
     assert got is None or same_encoding(got, want)
+
+
+def test_negative_and_huge_seqs_compare_as_in_python():
+    w = codec.wire(np.zeros(3))
+    frames = [frame([("p.s", -32, 5, w)]), frame([("p.s", 1, 5, w)], 2), frame([("p.a", 2**64 - 1, 5, codec.wire(np.zeros(12)))], 3),
+              frame([("p.a", 7, 5, codec.wire(np.zeros(12)))], 4), frame([("p.s", -31, 5, w)], 5)]
+    compare(frames)
