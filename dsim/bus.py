@@ -401,7 +401,9 @@ class Bus:
         if not self._wants(name):
             raise VarError(f"{name} is not an input of {self.process}")
         with self._lock:
-            q = self._queues.setdefault(name, deque(maxlen=self.queue_len))
+            q = self._queues.get(name)
+            if q is None:  # not setdefault: that would build a deque on every call
+                q = self._queues[name] = deque(maxlen=self.queue_len)
             out = list(map(_sample, q))
             q.clear()
         return out
