@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import gc
 import importlib
 import json
 import logging
@@ -30,6 +31,30 @@ ACTUATOR_PARAMS = {
     "feedback_timeout_s": 0.1,  # its device silent this long: the safe state
     "estop_required": False,  # true: in the safe state until the e-stop process (processes/estop) is heard
 }
+
+
+class GcPauses:
+    """The pauses of Python's cyclic garbage collector in this process (gc.callbacks): how many, the longest.
+
+    A full collection walks every live object: ~20 ms with numpy, scipy, OpenCV and zenoh loaded, twenty
+    ticks of a 1 kHz loop. `Process.serve` freezes what setup made (gc.freeze), so later collections walk
+    only what the loop itself keeps (a steady loop frees what it allocates and rarely triggers one); these
+    figures, from the freeze on, show in each process's health."""
+
+    def __init__(self) -> None:
+        self.count, self.max_ms, self._t0 = 0, 0.0, 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.count += 1
+            self.max_ms = max(self.max_ms, (time.perf_counter() - self._t0) * 1e3)
+
+    def close(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
 
 
 def check_actuator_params(p: dict[str, Any]) -> None:
@@ -91,6 +116,7 @@ class Process:
         self._stop = threading.Event()
         self._step_s = np.zeros(4096)
         self._steps = 0
+        self._gc: GcPauses | None = None  # from serve() on
         self._confirm_at = 0.0
         self.safe = ""  # why this actuator is in its safe state; "" when it is not (`guard`)
         self.fault = ""  # the device's last error while it lasts (`from_device`)
@@ -268,6 +294,8 @@ class Process:
             "tx_frames": self.bus.tx_frames, "rx_frames": rx.frames, "rx_rejected": rx.rejected, "rx_lost": rx.lost,
             "rx_repairs": rx.repairs,
             "rx_latency_p50_us": lat50, "rx_latency_p99_us": lat99,
+            "gc_frozen": gc.get_freeze_count(), "gc_collections": self._gc.count if self._gc else 0,
+            "gc_pause_max_ms": round(self._gc.max_ms, 3) if self._gc else 0.0,
             "last_error": self.last_error if self.state == "fault" else (  # a crash's cause first
                 self.fault or self.safe or self.last_error or rx.last_error),
         }
@@ -307,6 +335,9 @@ class Process:
         code = 0
         try:
             self.setup()
+            gc.collect()
+            gc.freeze()  # what imports and setup made lives as long as the process: no collection walks it again
+            self._gc = GcPauses()  # from here on: the pauses the running loop sees
             self.state = "running"
             self._write_health()  # at once: `dsim ls`, the monitor and the launcher's restarts see it up
             self.run()
@@ -328,6 +359,8 @@ class Process:
                 self.state = "stopped"
             self._write_health()  # the last word: `dsim ls` and the monitor show a fault and its cause
             self.bus.close()
+            if self._gc:
+                self._gc.close()
         return code
 
 

@@ -58,6 +58,8 @@ def test_health_reports_rate_and_a_crash_with_its_cause(make_bus, router, sessio
         tunnel = wait_for(lambda: (s := watcher.read("tunnel.health")) is not None
                           and json.loads(s.value)["rate_hz"] > 0 and json.loads(s.value), 10, what="tunnel health")
         assert tunnel["state"] == "running" and 8 < tunnel["rate_hz"] < 12 and tunnel["target_hz"] == 10
+        # what setup made is frozen out of the collector's walks; its pauses are counted
+        assert tunnel["gc_frozen"] > 10_000 and tunnel["gc_collections"] >= 0 and tunnel["gc_pause_max_ms"] >= 0
     finally:
         for p in procs:
             if p.poll() is None:

@@ -9,7 +9,7 @@ warm-up, every `--interval` seconds each process's health (`<p>.health`: steps, 
 the latency of the frames it received) and its resident memory (/proc/<pid>/status VmRSS) are read.
 Per process: missed ticks (skipped, never run) and late ones (overruns) as a share of its ticks; its CPU
 (all threads, % of one core, from /proc/<pid>/stat); the median of its rx latency p50 readings and the
-largest p99; RSS after the warm-up, at the end, and the growth between, with the slope of a line through
+largest p99; the garbage collector's collections in the window and its longest pause; RSS after the warm-up, at the end, and the growth between, with the slope of a line through
 the readings (a leak shows as a steady slope, a one-off allocation does not). Targets (issue 8): < 0.1 %
 missed ticks, < 10 % memory growth.
 """
@@ -77,6 +77,8 @@ def summarise(readings: list[dict], t: list[float]) -> dict:
             "rss_mb_end": round(rss[-1] / 1024, 1) if len(rss) else None,
             "rss_growth_pct": round(100.0 * (rss[-1] / rss[0] - 1), 2) if len(rss) else None,
             "rss_slope_mb_per_h": round(float(np.polyfit(tt, rss, 1)[0]) * 3600 / 1024, 2) if len(rss) > 2 else None,
+            "gc_collections": b.get("gc_collections", 0) - a.get("gc_collections", 0),
+            "gc_pause_max_ms": b.get("gc_pause_max_ms"),  # since the process started
             "state": b.get("state"), "last_error": b.get("last_error") or None,
         }
     return out
