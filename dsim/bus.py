@@ -27,6 +27,7 @@ import zenoh
 
 from . import codec, keys
 from .codec import FULL, FrameError
+from .rate import p50_p99
 from .spec import NoAnswer, Var, VarError
 
 INT64 = (-(2**63), 2**63 - 1)
@@ -102,7 +103,7 @@ class RxStats:
         self.lost = 0  # stream samples missing even after a repair
         self.repairs = 0  # gaps repaired from the owner's stream history
         self.last_error = ""
-        self.latency_ns = [0] * window  # a list: storing into it costs less than into an array
+        self.latency_ns = np.zeros(window, np.int64)  # an array: a health reading needs no conversion of a list
         self._n = 0
 
     def latency(self, ns: int) -> None:
@@ -113,8 +114,8 @@ class RxStats:
         n = min(self._n, len(self.latency_ns))
         if not n:
             return (float("nan"), float("nan"))
-        p50, p99 = np.percentile(self.latency_ns[:n], [50, 99]) / 1e3
-        return float(p50), float(p99)
+        p50, p99 = p50_p99(self.latency_ns[:n])
+        return p50 / 1e3, p99 / 1e3
 
 
 _sample = partial(tuple.__new__, Sample)  # Sample(...) without the Python-level __new__ of a NamedTuple

@@ -89,7 +89,10 @@ def find_var(bus: Bus, name: str) -> tuple[Var, dict[str, Any]]:
 
 
 def snapshot(bus: Bus, process: str) -> dict[str, Sample]:
-    for frame in bus.snapshots(keys.snapshot(bus.session_name, process), timeout=DISCOVERY_S, arrays=True):
+    """The latest value of each of a process's variables, asked of the process (`?latest`: not the stream
+    history a late joiner gets, which for the cameras is megabytes that the owner packs holding its GIL)."""
+    key = keys.snapshot(bus.session_name, process) + "?latest"
+    for frame in bus.snapshots(key, timeout=DISCOVERY_S, arrays=True):
         return {name: Sample(v, t_ns, seq, frame.incarnation) for name, seq, t_ns, v in frame.entries}
     return {}
 

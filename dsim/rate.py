@@ -20,6 +20,17 @@ def lower_timer_slack(ns: int = 1) -> bool:
         return False
 
 
+def p50_p99(a: np.ndarray) -> tuple[float, float]:
+    """The median and 99th percentile (nearest rank) of a non-empty array, from one partition.
+
+    Health readings run on a thread beside the timed loop and hold the GIL while they compute: with
+    np.percentile (three a reading, ~1 ms cold) a 250 Hz loop woke over 3 ms late at its p99."""
+    n = len(a)
+    k50, k99 = round(0.5 * (n - 1)), round(0.99 * (n - 1))  # numpy's method="nearest"
+    part = np.partition(a, (k50, k99))
+    return float(part[k50]), float(part[k99])
+
+
 class RateLoop:
     """`wait()` returns at the next tick; late ticks count as overruns and missed ticks are skipped."""
 
@@ -71,5 +82,5 @@ class RateLoop:
             return {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
         times = self.tick_times[:n]
         span = times.max() - times.min()
-        p50, p99 = np.percentile(self.lateness[:n], [50, 99]) * 1e6
-        return {"rate_hz": (n - 1) / span if span > 0 else 0.0, "late_p50_us": float(p50), "late_p99_us": float(p99)}
+        p50, p99 = p50_p99(self.lateness[:n])
+        return {"rate_hz": (n - 1) / span if span > 0 else 0.0, "late_p50_us": p50 * 1e6, "late_p99_us": p99 * 1e6}

@@ -17,11 +17,11 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 
 from .bus import Bus, Sample
-from .rate import RateLoop, lower_timer_slack
+from .rate import RateLoop, lower_timer_slack, p50_p99
 from .spec import NoAnswer, Var
 
 log = logging.getLogger("dsim.runtime")
-HEALTH_PERIOD = 0.5
+HEALTH_PERIOD = 1.0  # s; at 0.5 s the readings doubled the rig cameras' late p99 (1.2 -> 3 ms at 250 Hz) and overruns
 TRUTH = "truth."  # the simulation's ground truth: only sim drivers touch it
 CONFIRM_S = 0.02  # a command not written for this long is confirmed (sent again unchanged)
 ESTOP = "estop.active"  # the emergency stop (processes/estop): every actuator watches it
@@ -280,7 +280,7 @@ class Process:
 
     def health(self, cpu_pct: float) -> dict[str, Any]:
         n = min(self._steps, len(self._step_s))
-        p50, p99 = (np.percentile(self._step_s[:n], [50, 99]) * 1e6) if n else (0.0, 0.0)
+        p50, p99 = (1e6 * t for t in p50_p99(self._step_s[:n])) if n else (0.0, 0.0)
         loop = self.loop.stats() if self.loop else {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
         lat50, lat99 = self.bus.rx.latency_us()
         rx = self.bus.rx
@@ -307,6 +307,9 @@ class Process:
             self.bus.end_step()
 
     def _health_loop(self) -> None:
+        """Health from a thread of its own: written from the rate loop between steps instead, a reading that
+        took longer than a period made the loop skip ticks; from here it only delays a tick (the GIL is
+        handed over within the 1 ms switch interval)."""
         while not self._stop.wait(HEALTH_PERIOD):
             self._write_health()
 

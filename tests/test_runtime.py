@@ -7,10 +7,11 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from dsim import Var
-from dsim.rate import RateLoop
+from dsim.rate import RateLoop, p50_p99
 from tests.conftest import ROOT, wait_for, write_hosts
 
 
@@ -26,6 +27,12 @@ def test_rate_loop_is_drift_free_and_counts_overruns():
     assert loop.overruns >= 1 and loop.skipped >= 8  # missed ticks are skipped, not replayed in a burst
     stats = loop.stats()
     assert stats["rate_hz"] > 0 and stats["late_p99_us"] >= stats["late_p50_us"] >= 0
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 100, 101, 4096])
+def test_health_percentiles_are_numpys_nearest_rank(n):
+    a = np.random.default_rng(n).normal(size=n)
+    assert p50_p99(a) == tuple(np.percentile(a, [50, 99], method="nearest"))
 
 
 def test_bad_rate():
