@@ -1,8 +1,8 @@
 # The default deployment: every process, simulated, on this machine.
 # `dsim up` starts the processes of one host; see README "hosts.yaml". To swap a twin for its real
 # device, change its `driver` (issue 7); to move a process to another PC, move it under that host.
-# `realtime: N`: the timed loops run SCHED_FIFO at priority N (the e-stop highest, the actuators and the
-# balance next, the cameras, vision and control, then the plant twin), before every other process; without
+# `realtime: N`: the timed loops run SCHED_FIFO at priority N (the e-stop highest, the actuators next, then
+# the cameras, the balance, vision and control, then the plant twin), before every other process; without
 # root or CAP_SYS_NICE each says so and runs at normal priority.
 session: rig
 sync_period_ms: 1.0          # at most one frame per process per ms
@@ -37,7 +37,7 @@ hosts:
         params: {estop_required: true}
       cameras:               # 2-D centroids of 15 markers in 5 cameras at 250 Hz
         module: processes.cameras
-        realtime: 20
+        realtime: 26           # above its consumers (vision, control) and the balance: the fastest timed loop
         driver: sim
       estop:                 # estop.active: `dsim set estop.active true` holds the servos and stops the table
         module: processes.estop
