@@ -22,8 +22,11 @@ from tests.conftest import fault_and_recovery, peer, wait_for
 from tests.emulators.daqmx import DaqmxServer
 
 
+TIMEOUT_S = 1.0  # stream_timeout_s: also every gRPC call's deadline, which a loaded CI machine's first calls need
+
+
 def params(server: DaqmxServer, **change):
-    return {**Balance.params, "daqmx_grpc": server.address, "stream_timeout_s": 0.3, **change}
+    return {**Balance.params, "daqmx_grpc": server.address, "stream_timeout_s": TIMEOUT_S, **change}
 
 
 @pytest.fixture
@@ -100,7 +103,7 @@ def test_read_errors_an_overrun_and_silence_are_named(daq):
     try:
         collect(dev, 1)
         daq.silent = True
-        with pytest.raises(BalanceError, match=r"no DAQ sample from Dev1/ai0:5 .* for 0\.[3-9]\d s \(timeout 0\.3 s\)"):
+        with pytest.raises(BalanceError, match=r"no DAQ sample from Dev1/ai0:5 .* for 1\.\d\d s \(timeout 1 s\)"):
             wait_for(lambda: len(dev.samples(5)) < 0, 5, what="the timeout")
         daq.silent = False
         collect(dev, 1)
@@ -130,7 +133,7 @@ def test_a_server_that_hangs_or_answers_garbage_is_named_within_the_timeout(daq)
         t0 = time.monotonic()
         with pytest.raises(BalanceError, match="NI-DAQmx read on .* failed: .*DEADLINE_EXCEEDED"):
             dev.samples(5)
-        assert time.monotonic() - t0 < 0.3 + 0.5  # every call's deadline is stream_timeout_s
+        assert time.monotonic() - t0 < TIMEOUT_S + 0.5  # every call's deadline is stream_timeout_s
         daq.hung = False
         collect(dev, 1)
     finally:
