@@ -28,9 +28,7 @@ import zenoh
 from . import codec, keys
 from .codec import FULL, FrameError
 from .rate import p50_p99
-from .spec import NoAnswer, Var, VarError
-
-INT64 = (-(2**63), 2**63 - 1)
+from .spec import INT64, NoAnswer, Var, VarError
 
 log = logging.getLogger("dsim.bus")
 
@@ -506,8 +504,8 @@ class Bus:
             with self._lock:
                 peer = self._peers.get(sender)
                 if peer is not None and peer.plans is not None and not peer.syncing:
-                    done = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table, self._queues,
-                                     self._queue_all)
+                    done = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table,
+                                              self._queues, self._queue_all)
                     if done is not None:
                         self._stored(peer, done[0], done[1])
                         return

@@ -23,8 +23,8 @@ def lower_timer_slack(ns: int = 1) -> bool:
 def p50_p99(a: np.ndarray) -> tuple[float, float]:
     """The median and 99th percentile (nearest rank) of a non-empty array, from one partition.
 
-    Health readings run on a thread beside the timed loop and hold the GIL while they compute: with
-    np.percentile (three a reading, ~1 ms cold) a 250 Hz loop woke over 3 ms late at its p99."""
+    Health readings run on a thread beside the timed loop and hold the GIL while they compute: this takes
+    half of np.percentile's time (0.35 against 0.64 ms for a reading's three, warm)."""
     n = len(a)
     k50, k99 = round(0.5 * (n - 1)), round(0.99 * (n - 1))  # numpy's method="nearest"
     part = np.partition(a, (k50, k99))

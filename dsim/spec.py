@@ -15,7 +15,7 @@ from . import codec
 DTYPES = ("float64", "int64", "bool", "str", "bytes")
 KINDS = ("state", "stream", "blob")
 _NUMPY = {"float64": np.dtype("<f8"), "int64": np.dtype("<i8"), "bool": np.dtype("bool")}
-_INT64 = (-(2**63), 2**63 - 1)
+INT64 = (-(2**63), 2**63 - 1)
 _STRUCT = {"float64": "d", "int64": "q"}
 _VTYPE = {"float64": 0, "int64": 1, "bool": 2}  # dsim/_wire.c's value types (+3 for a scalar)
 FEW = 64  # arrays up to this size are checked on their unpacked numbers: a few µs less than numpy's ufuncs
@@ -202,7 +202,7 @@ class Var:
                 v = int(value)
             else:
                 raise self._error(value, "dtype int64 expects an integer")
-            if not _INT64[0] <= v <= _INT64[1]:
+            if not INT64[0] <= v <= INT64[1]:
                 raise self._error(value, "out of the int64 range")
             self._check_limits(v, value)
             return v

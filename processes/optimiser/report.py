@@ -41,6 +41,7 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
+from .offline import physical_predict
 from .reduction import JigPolar, ZeroDrift, drag_reduction
 from .search import search
 
@@ -315,16 +316,20 @@ def best_index(samples: Sequence[dict], CLt: float, predict: Callable[[np.ndarra
     one reading carries all of it, and the lowest of 15 noisy readings is as much the luckiest as the best
     (the usual recommendation of noisy black-box optimisation). Without, J of the readings themselves."""
     if predict is not None:
-        CL, CD = predict(np.array([[s["alpha"], *s["u_cmd"]] for s in samples], float)).T
+        CL, CD = predict(_points(samples)).T
     else:
         CL, CD = np.array([s["CL"] for s in samples]), np.array([s["CD"] for s in samples])
     return int(np.argmin(J(CL, CD, CLt)))
 
 
+def _points(samples: Sequence[dict]) -> np.ndarray:
+    """(n, dim) the physical points (alpha, u) the samples were taken at."""
+    return np.array([[s["alpha"], *s["u_cmd"]] for s in samples], float)
+
+
 def final_predict(run: Run) -> Callable[[np.ndarray], np.ndarray] | None:
     """The run's final model as `best_index` rates samples with it (None without model.npz)."""
-    model, domain = run.model, run.domain
-    return None if model is None else (lambda X: model.predict(domain.normalise(X)))
+    return None if run.model is None else physical_predict(run.model, run.domain)
 
 
 def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
@@ -335,7 +340,7 @@ def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
         k = best_index(ss, CLt, predict)
         s = ss[k]
         CL, CD = s["CL"], s["CD"]
-        rated = predict(np.array([[s["alpha"], *s["u_cmd"]]], float))[0] if predict else (math.nan, math.nan)
+        rated = predict(_points([s]))[0] if predict else (math.nan, math.nan)
         out[_key(CLt)] = {"CLt": CLt, "i": s["i"], "iteration": k + 1, "iterations": len(ss), "alpha": s["alpha"],
                           "u": s["u_cmd"], "CL": CL, "CD": CD, "CL_error": abs(CL - CLt),
                           "LD": float(np.divide(CL, CD)), "CD_jig": float(_jig(polar, CL)),
@@ -370,7 +375,7 @@ def _table3(model: OnboardModel, domain: Domain, polar: JigPolar | None, CLts: S
     """Paper Table III: the model's optimum at each CLt (search), its L/D, alpha and CD reduction at CLt."""
     out = {}
     for CLt in CLts:
-        r = search(lambda X: model.predict(domain.normalise(X)), float(CLt), domain, seed=seed)
+        r = search(physical_predict(model, domain), float(CLt), domain, seed=seed)
         paper = PAPER_TABLE3.get(round(float(CLt), 6))
         out[_key(CLt)] = {"CLt": float(CLt), "CL": r.CL, "CD": r.CD, "LD": float(np.divide(r.CL, r.CD)),
                           "alpha": r.alpha, "u": r.u.tolist(), "z": domain.z(r.x).tolist(),
