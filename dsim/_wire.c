@@ -12,6 +12,16 @@
  * queue not made yet, another incarnation) is left untouched and it returns None, and the Python path,
  * which is the reference, handles the frame and says what was wrong. Otherwise it returns (changed, t_ns).
  *
+ * commit(values, plans, t_ns, incarnation, seqs, table, pending_state, pending_stream, histories) is
+ * Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float, int or bool
+ * scalar of its spec's exact Python type), then stored with the next seqs in the table and the next frame.
+ * It too is all or nothing: a value of any other type, a blob, a str, a value a rule refuses, a name that is
+ * not an output, and nothing is written (None); Python then writes them or refuses with its message.
+ *
+ * frame(process, incarnation, frame_seq, t_ns, flags, state, stream) is codec.encode_frame of the pending
+ * entries (state's values, then the stream list): the bytes msgpack-python packs, or None for a value it
+ * does not know (msgpack-python then packs the frame or says why not).
+ *
  * Why C: at 1 kHz on a loaded machine every Python step of the receive path runs on cold caches (5-10x its
  * warm cost); this is one call in its place. The caller holds the bus's lock, and nothing here releases
  * the GIL, so no other thread sees a frame half stored.
@@ -21,6 +31,7 @@
 #include <Python.h>
 #include <numpy/arrayobject.h>
 #include <math.h>
+#include <stdarg.h>
 #include <stdint.h>
 #include <string.h>
 #include <time.h>
@@ -276,14 +287,43 @@ static int row_seq(PyObject *old, int64_t incarnation, int64_t *seq) {
     return 1;
 }
 
-static PyObject *apply(PyObject *self, PyObject *args) {
+/* METH_FASTCALL arguments by type letter: d dict, l list, i int, b bytes, u str, t tuple, o any; a TypeError
+ * naming the function and the argument otherwise (PyArg_ParseTuple costs a thousand instructions a call) */
+static int take_args(const char *fn, PyObject *const *args, Py_ssize_t nargs, const char *types, ...) {
+    Py_ssize_t n = (Py_ssize_t)strlen(types);
+    if (nargs != n) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", fn, n, nargs);
+        return 0;
+    }
+    va_list ap;
+    va_start(ap, types);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *a = args[i];
+        char c = types[i];
+        int ok = c == 'd' ? PyDict_Check(a) : c == 'l' ? PyList_Check(a) : c == 'i' ? PyLong_Check(a)
+               : c == 'b' ? PyBytes_Check(a) : c == 'u' ? PyUnicode_Check(a) : c == 't' ? PyTuple_Check(a) : 1;
+        if (!ok) {
+            va_end(ap);
+            static const char *names[] = {"a dict", "a list", "an int", "bytes", "a str", "a tuple"};
+            const char *want = names[strchr("dlibut", c) - "dlibut"];
+            PyErr_Format(PyExc_TypeError, "%s() argument %zd must be %s, not %.50s", fn, i + 1, want, Py_TYPE(a)->tp_name);
+            return 0;
+        }
+        *va_arg(ap, PyObject **) = a;
+    }
+    va_end(ap);
+    return 1;
+}
+
+static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    PyObject *payload, *sender, *plans, *table, *queues;
-    long long incarnation;
-    int queue_all;
-    if (!PyArg_ParseTuple(args, "SULO!O!O!p", &payload, &sender, &incarnation, &PyDict_Type, &plans,
-                          &PyDict_Type, &table, &PyDict_Type, &queues, &queue_all))
+    PyObject *payload, *sender, *inc_arg, *plans, *table, *queues, *queue_all_arg;
+    if (!take_args("apply", args, nargs, "buidddo", &payload, &sender, &inc_arg, &plans, &table, &queues,
+                   &queue_all_arg))
         return NULL;
+    long long incarnation = PyLong_AsLongLong(inc_arg);
+    int queue_all = PyObject_IsTrue(queue_all_arg);
+    if ((incarnation == -1 || queue_all < 0) && PyErr_Occurred()) return NULL;
     Rd r = {(const unsigned char *)PyBytes_AS_STRING(payload),
             (const unsigned char *)PyBytes_AS_STRING(payload) + PyBytes_GET_SIZE(payload)};
     Py_ssize_t n, sn, ne;
@@ -411,52 +451,326 @@ done:
     return result;
 }
 
-static PyObject *encode(PyObject *self, PyObject *args) {
-    PyObject *plan, *value;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "O!O", &PyTuple_Type, &plan, &value)) return NULL;
-    if (PyTuple_GET_SIZE(plan) != PLAN_LEN || Py_TYPE(value) != &PyArray_Type || PY_BIG_ENDIAN) Py_RETURN_NONE;
+/* Var.encode of an array: 1 with new references to the table's read-only array and the wire form
+ * (msgpack.ExtType) in *arr and *ext, 0 when Python must look at the value, -1 on an exception */
+static int encode_array(PyObject *plan, PyObject *value, PyObject **arr, PyObject **ext) {
     long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
     PyObject *shape = PyTuple_GET_ITEM(plan, 8);
-    if (vtype > A_B1 || !PyTuple_Check(shape)) Py_RETURN_NONE;
-    Py_buffer b;
-    if (PyObject_GetBuffer(value, &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) { PyErr_Clear(); Py_RETURN_NONE; }
-    PyObject *result = Py_None;
-    const char *f = b.format ? b.format : "B";
-    if (f[0] == '<' || f[0] == '=' || f[0] == '@') f++;
-    int dtype_ok = vtype == A_F8 ? (f[0] == 'd' && b.itemsize == 8)
-                 : vtype == A_I8 ? ((f[0] == 'l' || f[0] == 'q') && b.itemsize == 8)
-                 : (f[0] == '?' && b.itemsize == 1);
-    int shape_ok = dtype_ok && f[1] == 0 && b.ndim == PyTuple_GET_SIZE(shape);
-    for (int i = 0; shape_ok && i < b.ndim; i++)
-        shape_ok = b.shape[i] == PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i));
-    Py_ssize_t count = b.len / b.itemsize;
+    if (Py_TYPE(value) != &PyArray_Type || PY_BIG_ENDIAN || vtype > A_B1 || !PyTuple_Check(shape)) return 0;
+    PyArrayObject *a = (PyArrayObject *)value;
+    int type = PyArray_TYPE(a);
+    int dtype_ok = vtype == A_F8 ? type == NPY_DOUBLE
+                 : vtype == A_I8 ? (type == NPY_LONG || type == NPY_LONGLONG) && PyArray_ITEMSIZE(a) == 8
+                 : type == NPY_BOOL;
+    if (!dtype_ok || !PyArray_ISNOTSWAPPED(a) || !PyArray_IS_C_CONTIGUOUS(a) || PyArray_NDIM(a) != PyTuple_GET_SIZE(shape))
+        return 0;
+    for (int i = 0; i < PyArray_NDIM(a); i++)
+        if (PyArray_DIM(a, i) != PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i))) return 0;
+    Py_ssize_t len = PyArray_NBYTES(a);
     PyObject *plo = PyTuple_GET_ITEM(plan, 5);
     int limited = plo != Py_None;
-    if (shape_ok && array_obeys(vtype, b.buf, count, PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)), limited,
-                                limited ? PyFloat_AsDouble(plo) : 0.0,
-                                limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0)) {
-        PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
-        Py_ssize_t np = PyBytes_GET_SIZE(prefix);
-        PyObject *wire = PyBytes_FromStringAndSize(NULL, np + b.len);
-        PyObject *arr = NULL, *ext = NULL;
-        if (wire != NULL) {
-            memcpy(PyBytes_AS_STRING(wire), PyBytes_AS_STRING(prefix), np);
-            memcpy(PyBytes_AS_STRING(wire) + np, b.buf, b.len);
-            arr = view(wire, np, plan);
-            /* msgpack.ExtType(1, wire) as tuple.__new__ makes it, without ExtType's argument checks */
-            PyObject *fields = Py_BuildValue("((iO))", 1, wire);
-            if (arr != NULL && fields != NULL) ext = PyTuple_Type.tp_new((PyTypeObject *)ext_type, fields, NULL);
-            Py_XDECREF(fields);
-            Py_DECREF(wire);
-        }
-        result = arr != NULL && ext != NULL ? PyTuple_Pack(2, arr, ext) : NULL;
-        Py_XDECREF(arr);
-        Py_XDECREF(ext);
+    if (!array_obeys(vtype, PyArray_DATA(a), PyArray_SIZE(a), PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)), limited,
+                     limited ? PyFloat_AsDouble(plo) : 0.0, limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0))
+        return 0;
+    PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
+    Py_ssize_t np = PyBytes_GET_SIZE(prefix);
+    PyObject *wire = PyBytes_FromStringAndSize(NULL, np + len);
+    if (wire == NULL) return -1;
+    memcpy(PyBytes_AS_STRING(wire), PyBytes_AS_STRING(prefix), np);
+    memcpy(PyBytes_AS_STRING(wire) + np, PyArray_DATA(a), len);
+    *arr = view(wire, np, plan);
+    /* msgpack.ExtType(1, wire) as tuple.__new__ makes it, without ExtType's argument checks */
+    *ext = *arr == NULL ? NULL : ((PyTypeObject *)ext_type)->tp_alloc((PyTypeObject *)ext_type, 2);
+    if (*ext == NULL) {
+        Py_XDECREF(*arr);
+        Py_DECREF(wire);
+        return -1;
     }
-    PyBuffer_Release(&b);
+    PyTuple_SET_ITEM(*ext, 0, PyLong_FromLong(1)); /* a small int: cached, cannot fail */
+    PyTuple_SET_ITEM(*ext, 1, wire);
+    return 1;
+}
+
+static PyObject *encode(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    PyObject *plan, *value, *arr, *ext;
+    (void)self;
+    if (!take_args("encode", args, nargs, "to", &plan, &value)) return NULL;
+    if (PyTuple_GET_SIZE(plan) != PLAN_LEN) Py_RETURN_NONE;
+    int done = encode_array(plan, value, &arr, &ext);
+    if (done < 0) return NULL;
+    if (done == 0) Py_RETURN_NONE;
+    PyObject *result = PyTuple_Pack(2, arr, ext);
+    Py_DECREF(arr);
+    Py_DECREF(ext);
+    return result;
+}
+
+/* Var.encode of a scalar, for the exact Python types whose canonical value is the object itself (a float
+ * for float64, an int for int64, a bool for bool): 1 with a new reference in *v, 0 for Python */
+static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
+    long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
+    PyObject *plo = PyTuple_GET_ITEM(plan, 5);
+    int limited = plo != Py_None;
+    double lo = limited ? PyFloat_AsDouble(plo) : 0.0, hi = limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0;
+    if (vtype == S_F8) {
+        if (!PyFloat_CheckExact(value)
+            || !obeys(PyFloat_AS_DOUBLE(value), PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)) == 1, limited, lo, hi))
+            return 0;
+    } else if (vtype == S_I8) {
+        int overflow;
+        if (!PyLong_CheckExact(value)) return 0;
+        long long i = PyLong_AsLongLongAndOverflow(value, &overflow);
+        if (overflow || (i == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
+        if (limited && (!exact(i) || !obeys((double)i, 1, 1, lo, hi))) return 0;
+    } else if (vtype != S_B1 || !PyBool_Check(value)) {
+        return 0;
+    }
+    *v = Py_NewRef(value);
+    return 1;
+}
+
+typedef struct {
+    PyObject *name;  /* borrowed from the values dict */
+    PyObject *value; /* new reference: the table's value */
+    PyObject *wired; /* new reference: the frame's */
+    int64_t seq;
+    int stream;
+} Write;
+
+/* Bus.write_many's checks and Bus._commit in one: every value encoded, then stored with the next seqs */
+static PyObject *commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    PyObject *values, *plans, *t_obj, *inc, *seqs, *table, *pending, *stream_list, *histories;
+    if (!take_args("commit", args, nargs, "ddoidddld", &values, &plans, &t_obj, &inc, &seqs, &table, &pending,
+                   &stream_list, &histories))
+        return NULL;
+    int64_t t_ns;
+    if (t_obj == Py_None) {
+        struct timespec ts;
+        clock_gettime(CLOCK_REALTIME, &ts);
+        t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+    } else {
+        int overflow;
+        if (!PyLong_CheckExact(t_obj)) Py_RETURN_NONE;
+        t_ns = PyLong_AsLongLongAndOverflow(t_obj, &overflow);
+        if (overflow || (t_ns == -1 && PyErr_Occurred())) { PyErr_Clear(); Py_RETURN_NONE; }
+    }
+    Py_ssize_t n = PyDict_GET_SIZE(values);
+    if (n > MAX_ENTRIES) Py_RETURN_NONE;
+    Write w[MAX_ENTRIES];
+    Py_ssize_t got = 0, pos = 0;
+    PyObject *name, *value, *result = Py_None, *out = NULL;
+    /* pass 1: check and encode all; nothing is stored unless every value passes */
+    while (PyDict_Next(values, &pos, &name, &value)) {
+        Write *e = &w[got];
+        PyObject *plan = PyDict_GetItemWithError(plans, name);
+        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(seqs, name);
+        if (last == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN) { PyErr_Clear(); goto done; }
+        int overflow;
+        e->seq = PyLong_AsLongLongAndOverflow(last, &overflow) + 1;
+        if (overflow || PyErr_Occurred()) { PyErr_Clear(); goto done; }
+        int ok;
+        if (PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)) <= A_B1) {
+            ok = encode_array(plan, value, &e->value, &e->wired);
+        } else {
+            ok = encode_scalar(plan, value, &e->value);
+            if (ok == 1) e->wired = Py_NewRef(e->value);
+        }
+        if (ok < 0) result = NULL;
+        if (ok != 1) goto done;
+        e->name = name;
+        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
+        got++;
+    }
+    /* pass 2: the table row, the frame entry (and a stream's history), the seqs */
+    int64_t mono = mono_ns();
+    out = PyList_New(got);
+    if (out == NULL) { result = NULL; goto done; }
+    for (Py_ssize_t k = 0; k < got; k++) {
+        Write *e = &w[k];
+        PyObject *seq = PyLong_FromLongLong(e->seq);
+        PyObject *row_ = seq == NULL ? NULL : row(e->value, t_ns, e->seq, inc, mono);
+        PyObject *entry = row_ == NULL ? NULL : PyTuple_New(4);
+        if (entry != NULL) {
+            PyTuple_SET_ITEM(entry, 0, Py_NewRef(e->name));
+            PyTuple_SET_ITEM(entry, 1, Py_NewRef(seq));
+            PyTuple_SET_ITEM(entry, 2, Py_NewRef(PyTuple_GET_ITEM(row_, 1)));
+            PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
+        }
+        int bad = entry == NULL || PyDict_SetItem(seqs, e->name, seq) || PyDict_SetItem(table, e->name, row_);
+        if (!bad && e->stream) {
+            PyObject *history = PyDict_GetItemWithError(histories, e->name);
+            bad = history == NULL || PyList_Append(stream_list, entry);
+            if (!bad) {
+                PyObject *ok = PyObject_CallMethodOneArg(history, s_append, entry);
+                bad = ok == NULL;
+                Py_XDECREF(ok);
+            }
+        } else if (!bad) {
+            bad = PyDict_SetItem(pending, e->name, entry);
+        }
+        Py_XDECREF(row_);
+        Py_XDECREF(entry);
+        if (bad) {
+            Py_XDECREF(seq);
+            if (!PyErr_Occurred()) PyErr_Format(PyExc_KeyError, "no stream history for %U", e->name);
+            result = NULL;
+            goto done;
+        }
+        PyList_SET_ITEM(out, k, seq);
+    }
+    result = out;
+    out = NULL;
+
+done:
+    for (Py_ssize_t k = 0; k < got; k++) {
+        Py_DECREF(w[k].value);
+        Py_DECREF(w[k].wired);
+    }
+    Py_XDECREF(out);
     if (result == Py_None) Py_RETURN_NONE;
     return result;
+}
+
+/* msgpack of a frame, in the canonical form msgpack-python's Packer(use_bin_type=True) gives; with buf NULL it
+ * only counts the bytes (the first of two passes) */
+typedef struct {
+    unsigned char *buf;
+    Py_ssize_t n;
+} Wr;
+
+static void put(Wr *w, const void *p, Py_ssize_t n) {
+    if (w->buf) memcpy(w->buf + w->n, p, n);
+    w->n += n;
+}
+
+static void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
+    unsigned char b[9];
+    b[0] = head;
+    for (int i = 0; i < n; i++) b[1 + i] = (unsigned char)(v >> (8 * (n - 1 - i)));
+    put(w, b, 1 + n);
+}
+
+static void put_int(Wr *w, int64_t v) {
+    if (v >= 0) {
+        if (v <= 0x7f) { unsigned char c = (unsigned char)v; put(w, &c, 1); }
+        else if (v <= 0xff) put_be(w, 0xcc, v, 1);
+        else if (v <= 0xffff) put_be(w, 0xcd, v, 2);
+        else if (v <= 0xffffffffLL) put_be(w, 0xce, v, 4);
+        else put_be(w, 0xcf, v, 8);
+    } else {
+        if (v >= -32) { unsigned char c = (unsigned char)(int8_t)v; put(w, &c, 1); }
+        else if (v >= -128) put_be(w, 0xd0, (uint8_t)v, 1);
+        else if (v >= -32768) put_be(w, 0xd1, (uint16_t)v, 2);
+        else if (v >= -2147483648LL) put_be(w, 0xd2, (uint32_t)v, 4);
+        else put_be(w, 0xd3, (uint64_t)v, 8);
+    }
+}
+
+static void put_array(Wr *w, Py_ssize_t n) {
+    if (n < 16) { unsigned char c = (unsigned char)(0x90 | n); put(w, &c, 1); }
+    else if (n <= 0xffff) put_be(w, 0xdc, n, 2);
+    else put_be(w, 0xdd, n, 4);
+}
+
+static void put_str(Wr *w, const char *s, Py_ssize_t n) {
+    if (n < 32) { unsigned char c = (unsigned char)(0xa0 | n); put(w, &c, 1); }
+    else if (n <= 0xff) put_be(w, 0xd9, n, 1);
+    else if (n <= 0xffff) put_be(w, 0xda, n, 2);
+    else put_be(w, 0xdb, n, 4);
+    put(w, s, n);
+}
+
+/* one value of an entry; 0 for a type (or size) left to msgpack-python */
+static int put_value(Wr *w, PyObject *v) {
+    if (PyFloat_CheckExact(v)) {
+        double d = PyFloat_AS_DOUBLE(v);
+        uint64_t u;
+        memcpy(&u, &d, 8);
+        put_be(w, 0xcb, u, 8);
+    } else if (PyBool_Check(v)) {
+        unsigned char c = v == Py_True ? 0xc3 : 0xc2;
+        put(w, &c, 1);
+    } else if (PyLong_CheckExact(v)) {
+        int overflow;
+        long long i = PyLong_AsLongLongAndOverflow(v, &overflow);
+        if (overflow || (i == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
+        put_int(w, i);
+    } else if (PyUnicode_CheckExact(v)) {
+        Py_ssize_t n;
+        const char *s = PyUnicode_AsUTF8AndSize(v, &n);
+        if (s == NULL || n > 0xffffffffLL) { PyErr_Clear(); return 0; }
+        put_str(w, s, n);
+    } else if (PyBytes_CheckExact(v) || (Py_TYPE(v) == (PyTypeObject *)ext_type && PyTuple_GET_SIZE(v) == 2)) {
+        int ext = !PyBytes_CheckExact(v);
+        PyObject *data = ext ? PyTuple_GET_ITEM(v, 1) : v;
+        if (!PyBytes_CheckExact(data)) return 0;
+        Py_ssize_t n = PyBytes_GET_SIZE(data);
+        if (n > 0xffffffffLL) return 0;
+        if (ext) {
+            PyObject *code = PyTuple_GET_ITEM(v, 0);
+            long c = PyLong_CheckExact(code) ? PyLong_AsLong(code) : 1000;
+            if (c < -128 || c > 127) { PyErr_Clear(); return 0; }
+            static const unsigned char fixed[17] = {[1] = 0xd4, [2] = 0xd5, [4] = 0xd6, [8] = 0xd7, [16] = 0xd8};
+            if (n <= 16 && fixed[n]) put(w, &fixed[n], 1);
+            else if (n <= 0xff) put_be(w, 0xc7, n, 1);
+            else if (n <= 0xffff) put_be(w, 0xc8, n, 2);
+            else put_be(w, 0xc9, n, 4);
+            unsigned char cc = (unsigned char)(int8_t)c;
+            put(w, &cc, 1);
+        } else if (n <= 0xff) put_be(w, 0xc4, n, 1);
+        else if (n <= 0xffff) put_be(w, 0xc5, n, 2);
+        else put_be(w, 0xc6, n, 4);
+        put(w, PyBytes_AS_STRING(data), n);
+    } else {
+        return 0;
+    }
+    return 1;
+}
+
+/* an entry (name, seq, t_ns, value) */
+static int put_entry(Wr *w, PyObject *e) {
+    if (!PyTuple_CheckExact(e) || PyTuple_GET_SIZE(e) != 4) return 0;
+    PyObject *name = PyTuple_GET_ITEM(e, 0), *seq = PyTuple_GET_ITEM(e, 1), *t = PyTuple_GET_ITEM(e, 2);
+    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
+    put_array(w, 4);
+    return put_value(w, name) && put_value(w, seq) && put_value(w, t) && put_value(w, PyTuple_GET_ITEM(e, 3));
+}
+
+static int put_frame(Wr *w, PyObject *head[5], PyObject *state, PyObject *stream) {
+    put_array(w, 7);
+    put_int(w, 1); /* codec.VERSION */
+    for (int i = 0; i < 5; i++)
+        if (!put_value(w, head[i])) return 0;
+    put_array(w, PyDict_GET_SIZE(state) + PyList_GET_SIZE(stream));
+    Py_ssize_t pos = 0;
+    PyObject *key, *e;
+    while (PyDict_Next(state, &pos, &key, &e))
+        if (!put_entry(w, e)) return 0;
+    for (Py_ssize_t k = 0; k < PyList_GET_SIZE(stream); k++)
+        if (!put_entry(w, PyList_GET_ITEM(stream, k))) return 0;
+    return 1;
+}
+
+/* codec.encode_frame(process, incarnation, frame_seq, t_ns, flags, [*state.values(), *stream]) */
+static PyObject *frame(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    PyObject *head[5], *state, *stream;
+    if (!take_args("frame", args, nargs, "uiiiidl", &head[0], &head[1], &head[2], &head[3], &head[4], &state, &stream))
+        return NULL;
+    Wr w = {NULL, 0};
+    if (!put_frame(&w, head, state, stream)) Py_RETURN_NONE;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, w.n);
+    if (out == NULL) return NULL;
+    Py_ssize_t n = w.n;
+    w.buf = (unsigned char *)PyBytes_AS_STRING(out);
+    w.n = 0;
+    if (!put_frame(&w, head, state, stream) || w.n != n) { /* a value changed under us: cannot be */
+        Py_DECREF(out);
+        PyErr_SetString(PyExc_RuntimeError, "frame entries changed while they were packed");
+        return NULL;
+    }
+    return out;
 }
 
 static PyObject *init(PyObject *self, PyObject *ext) {
@@ -467,9 +781,13 @@ static PyObject *init(PyObject *self, PyObject *ext) {
 }
 
 static PyMethodDef methods[] = {
-    {"apply", apply, METH_VARARGS, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
+    {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
      " -> (changed, t_ns), or None for the Python path"},
-    {"encode", encode, METH_VARARGS, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
+    {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
+    {"commit", (PyCFunction)(void (*)(void))commit, METH_FASTCALL, "commit(values, plans, t_ns, incarnation, seqs, table, pending_state,"
+     " pending_stream, histories) -> seqs, or None for the Python path"},
+    {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, "frame(process, incarnation, frame_seq, t_ns, flags, state, stream) -> the frame's"
+     " bytes, or None for msgpack-python"},
     {"init", init, METH_O, "init(msgpack.ExtType)"},
     {NULL, NULL, 0, NULL},
 };

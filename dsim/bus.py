@@ -16,6 +16,7 @@ import os
 import queue
 import threading
 import time
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 from functools import partial
@@ -101,7 +102,8 @@ class RxStats:
         self.lost = 0  # stream samples missing even after a repair
         self.repairs = 0  # gaps repaired from the owner's stream history
         self.last_error = ""
-        self.latency_ns = np.zeros(window, np.int64)  # an array: a health reading needs no conversion of a list
+        # a ring of int64s: numpy reads it without a copy, and storing one costs a tenth of a numpy array's setitem
+        self.latency_ns = array("q", bytes(8 * window))
         self._n = 0
 
     def latency(self, ns: int) -> None:
@@ -112,7 +114,7 @@ class RxStats:
         n = min(self._n, len(self.latency_ns))
         if not n:
             return (float("nan"), float("nan"))
-        p50, p99 = p50_p99(self.latency_ns[:n])
+        p50, p99 = p50_p99(np.frombuffer(self.latency_ns, np.int64, n))
         return p50 / 1e3, p99 / 1e3
 
 
@@ -173,6 +175,9 @@ class Bus:
         self._queues: dict[str, deque] = {}
         # the last `history` samples of each stream output, served to late joiners with the snapshot
         self._history = {n: deque(maxlen=history) for n, v in self.outputs.items() if v.kind == "stream"}
+        # for dsim._wire.commit, the C write path (Python takes any write it has no plan for)
+        self._write_plans = None if codec.native is None else {
+            n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
         self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
@@ -245,10 +250,18 @@ class Bus:
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
         """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
-        return self._commit([self._checked(name, value)], t_ns)[0]
+        return self.write_many({name: value}, t_ns)[0]
 
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
         """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
+        if self._write_plans is not None:
+            with self._lock:
+                seqs = codec.native.commit(values, self._write_plans, t_ns, self.incarnation, self._seq, self._table,
+                                           self._pending_state, self._pending_stream, self._history)
+                if seqs is not None:
+                    if self._waiting:
+                        self._changed.notify_all()
+                    return seqs
         checked = []
         outputs = self.outputs
         for name, value in values.items():
@@ -348,8 +361,12 @@ class Bus:
             t = time.time_ns()
             if state or stream:
                 self._frame_seq += 1
-                entries = list(state.values()) + stream
-                self._pub.put(codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0, entries))
+                frame = codec.native and codec.native.frame(self.process, self.incarnation, self._frame_seq, t, 0,
+                                                            state, stream)
+                if frame is None:  # not built, or a value dsim._wire leaves to msgpack-python
+                    frame = codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
+                                               list(state.values()) + stream)
+                self._pub.put(frame)
                 self.tx_frames += 1
             if blobs:
                 self._frame_seq += 1

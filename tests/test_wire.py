@@ -301,3 +301,158 @@ def test_negative_and_huge_seqs_compare_as_in_python():
     frames = [frame([("p.s", -32, 5, w)]), frame([("p.s", 1, 5, w)], 2), frame([("p.a", 2**64 - 1, 5, codec.wire(np.zeros(12)))], 3),
               frame([("p.a", 7, 5, codec.wire(np.zeros(12)))], 4), frame([("p.s", -31, 5, w)], 5)]
     compare(frames)
+
+
+# ------------------------------------------------------------------------------------------------ commit
+OUT_SPECS = [Var("me." + s.name.split(".", 1)[1], dtype=s.dtype, shape=s.shape, kind=s.kind, limits=s.limits,
+                 nonfinite=s.nonfinite) for s in SPECS] + [
+    Var("me.j", dtype="int64", limits=(-10, 10)), Var("me.z", nonfinite=True), Var("me.blob", dtype="bytes", kind="blob")]
+OUT = {s.name: s for s in OUT_SPECS}
+
+
+def writer(python: bool = False) -> Bus:
+    b = Bus("s", "me", outputs=OUT_SPECS)
+    b.incarnation = INC
+    if python:
+        b._write_plans = None  # the Python path, as without dsim._wire
+    return b
+
+
+def same_entries(x, y) -> bool:
+    return len(x) == len(y) and all(a[:3] == b[:3] and same_value(a[3], b[3]) for a, b in zip(x, y))
+
+
+def same_writer(bc: Bus, bp: Bus) -> bool:
+    return (same_rows(bc._table, bp._table) and bc._seq == bp._seq
+            and bc._pending_state.keys() == bp._pending_state.keys()
+            and same_entries(list(bc._pending_state.values()), list(bp._pending_state.values()))
+            and same_entries(bc._pending_stream, bp._pending_stream) and same_entries(bc._pending_blob, bp._pending_blob)
+            and all(same_entries(bc._history[n], bp._history[n]) for n in bc._history))
+
+
+def write_both(bc: Bus, bp: Bus, values: dict, t_ns=5_000):
+    """write_many on both buses: the same seqs, or the same refusal with nothing written."""
+    try:
+        want = bp.write_many(values, t_ns)
+    except Exception as exc:  # noqa: BLE001 - the C bus must refuse it with the same words
+        with pytest.raises(type(exc)) as got:
+            bc.write_many(values, t_ns)
+        assert str(got.value) == str(exc)
+    else:
+        assert bc.write_many(values, t_ns) == want
+    assert same_writer(bc, bp)
+
+
+def test_the_usual_writes_take_the_c_path_and_store_what_python_stores():
+    bc, bp = writer(), writer(python=True)
+    bc._commit = None  # the Python path would call it
+    for k in range(3):
+        write_both(bc, bp, {s.name: value(s, k) for s in OUT_SPECS if s.wire_plan is not None})
+    assert bc.write("me.x", 0.5, 7) == bp.write("me.x", 0.5, 7) == 4
+    assert same_writer(bc, bp) and len(bc._history["me.s"]) == 3
+    assert isinstance(bc._pending_state["me.a"][3], msgpack.ExtType)
+
+
+def test_the_c_path_stamps_writes_with_the_wall_clock():
+    import time
+    b = writer()
+    before = time.time_ns()
+    b.write("me.x", 1.0)
+    assert before <= b._table["me.x"][1] <= time.time_ns()
+
+
+@pytest.mark.parametrize("values", [
+    {"me.x": 1.0, "me.t": "text"},  # a str: Python's
+    {"me.x": 1.0, "me.blob": b"123"},  # a blob: Python's
+    {"me.x": 1.0, "me.y": 3.0},  # out of limits: refused
+    {"me.x": float("nan")},  # not finite: refused
+    {"me.x": 1},  # an int for a float64: Python converts it
+    {"me.k": True}, {"me.k": 2**63}, {"me.k": np.int64(3)}, {"me.f": 1}, {"me.f": np.bool_(True)},
+    {"me.a": np.zeros(12, dtype=np.float32)}, {"me.a": list(range(12))}, {"me.a": np.zeros(11)},
+    {"me.x": 1.0, "me.nobody": 2.0},  # not an output
+])
+def test_any_other_write_goes_to_python_and_a_refusal_writes_nothing(values):
+    bc, bp = writer(), writer(python=True)
+    write_both(bc, bp, {"me.x": 0.5, "me.a": np.ones(12)})
+    write_both(bc, bp, values)
+    write_both(bc, bp, values, t_ns=1.5e12)  # a float time: Python makes it an int
+
+
+def scalar_values(spec: Var):
+    if spec.shape:
+        return st.just(value(spec, 0))
+    return st.one_of(st.floats(), st.integers(-2**64, 2**64), st.integers(-12, 12), st.booleans(), st.text(max_size=3),
+                     st.binary(max_size=3), st.floats().map(np.float64), st.none())
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.dictionaries(st.sampled_from(sorted(OUT)), st.none(), min_size=1, max_size=5), min_size=1,
+                max_size=4), st.data())
+def test_any_writes_leave_both_paths_with_the_same_table_and_frame(writes, data):
+    bc, bp = writer(), writer(python=True)
+    for names in writes:
+        write_both(bc, bp, {n: data.draw(scalar_values(OUT[n])) for n in names})
+
+
+# ------------------------------------------------------------------------------------------------ frame
+wire_values = st.one_of(
+    st.floats(allow_nan=True), st.booleans(), st.integers(-2**64, 2**64), st.text(max_size=40),
+    st.binary(max_size=300), st.builds(lambda c, d: tuple.__new__(msgpack.ExtType, (c, d)), st.integers(-128, 127), st.binary(max_size=70000)),
+    st.builds(codec.wire, st.sampled_from([np.zeros(3), np.arange(12.0), np.ones((2, 3), dtype=bool)])),
+    st.none(), st.lists(st.integers(), max_size=2))
+frame_entries = st.tuples(st.text(min_size=1, max_size=300), st.integers(-2**63, 2**64 - 1),
+                          st.integers(-2**63, 2**63 - 1), wire_values)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.text(max_size=40), st.integers(-2**63, 2**64 - 1), st.integers(0, 2**64), st.integers(-2**63, 2**63 - 1),
+       st.integers(0, 255), st.lists(frame_entries, max_size=5), st.lists(frame_entries, max_size=20))
+def test_frame_packs_the_bytes_msgpack_packs_or_leaves_the_frame_to_it(process, inc, seq, t, flags, state, stream):
+    state = {e[0]: e for e in state}
+    got = rx.frame(process, inc, seq, t, flags, state, stream)
+    try:
+        want = codec.encode_frame(process, inc, seq, t, flags, list(state.values()) + stream)
+    except Exception:  # noqa: BLE001 - msgpack refuses it: so must C
+        assert got is None
+        return
+    assert got is None or got == want
+    if all(type(v) is not list and v is not None for *_, v in [*state.values(), *stream]) and inc < 2**63 and seq < 2**63 \
+            and all(e[1] < 2**63 and (type(e[3]) is not int or -2**63 <= e[3] < 2**63) for e in [*state.values(), *stream]):
+        assert got == want, "a frame of the types dsim sends must take the C path"
+
+
+def test_the_bus_sends_the_frame_msgpack_would_have():
+    b = writer()
+    sent = []
+    b._pub = type("Pub", (), {"put": lambda self, payload: sent.append(payload)})()
+    b.write_many({"me.a": np.arange(12.0), "me.s": np.ones(3), "me.x": 0.5, "me.k": -7, "me.f": True, "me.t": "é"}, 9)
+    entries = list(b._pending_state.values()) + b._pending_stream
+    b.flush(force=True)
+    assert sent == [codec.encode_frame("me", INC, 1, codec.decode_frame(sent[0]).t_ns, 0, entries)]
+
+
+@pytest.mark.parametrize("call", [
+    lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
+    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False),
+])
+def test_wrong_arguments_are_a_type_error_that_names_them(call):
+    with pytest.raises(TypeError, match=r"\(\) (argument \d must be|takes \d+ arguments)"):
+        call()
+
+
+EDGES = [0, 1, 2, 4, 8, 15, 16, 17, 31, 32, 255, 256, 65535, 65536]
+INT_EDGES = [s * (2**k + d) for k in (5, 7, 8, 15, 16, 31, 32, 63) for d in (-1, 0, 1) for s in (1, -1)
+             if -2**63 <= s * (2**k + d) < 2**63]
+
+
+@pytest.mark.parametrize("values", [
+    INT_EDGES, [0.0, -0.0, math.inf, math.nan, 1e300, True, False],
+    ["x" * n for n in EDGES] + ["é" * 20], [b"y" * n for n in EDGES],
+    [tuple.__new__(msgpack.ExtType, (c, b"z" * n)) for n in EDGES for c in (1, -128, 127)],
+], ids=["ints", "floats-bools", "str", "bin", "ext"])
+def test_frame_packs_every_msgpack_form_as_msgpack_does(values):
+    state = {f"p.v{k}": (f"p.v{k}" * (k % 40), k, -k, v) for k, v in enumerate(values)}
+    stream = [("p.s", i, i, v) for i, v in enumerate(values)] * 3  # more than 65535 bytes, 16 entries
+    for inc in INT_EDGES:
+        got = rx.frame("p" * (len(values) % 40), inc, inc, inc, 0, state, stream)
+        assert got == codec.encode_frame("p" * (len(values) % 40), inc, inc, inc, 0, list(state.values()) + stream)
