@@ -5,12 +5,14 @@
  * It returns None for anything but a C-contiguous numpy array of the spec's dtype and shape that obeys the
  * rules; Python then converts or refuses it with its message.
  *
- * apply(payload, sender, incarnation, plans, table, queues, queue_all) decodes a frame (README, "Wire format"),
+ * apply(payload, sender, incarnation, plans, table, queues, queue_all, live) decodes a frame (README, "Wire format"),
  * checks every entry against its plan (dsim/spec.py, Var.wire_plan) and stores the values in the table, as
  * Bus._apply does. It only ever takes the common case, all or nothing: a frame it cannot vouch for in full
  * (any msgpack form but the canonical one, a value a rule may refuse, an unknown variable, a stream gap, a
  * queue not made yet, another incarnation) is left untouched and it returns None, and the Python path,
- * which is the reference, handles the frame and says what was wrong. Otherwise it returns (changed, t_ns).
+ * which is the reference, handles the frame and says what was wrong. Otherwise it notes the frame in live
+ * (RxStats.live: frames, latencies, changes, last header time, ring) as RxStats.note does and returns
+ * whether the table changed.
  *
  * commit(values, plans, t_ns, incarnation, seqs, table, pending_state, pending_stream, histories) is
  * Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float, int or bool
@@ -317,10 +319,16 @@ static int take_args(const char *fn, PyObject *const *args, Py_ssize_t nargs, co
 
 static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    PyObject *payload, *sender, *inc_arg, *plans, *table, *queues, *queue_all_arg;
-    if (!take_args("apply", args, nargs, "buidddo", &payload, &sender, &inc_arg, &plans, &table, &queues,
-                   &queue_all_arg))
+    PyObject *payload, *sender, *inc_arg, *plans, *table, *queues, *queue_all_arg, *live;
+    if (!take_args("apply", args, nargs, "buidddoo", &payload, &sender, &inc_arg, &plans, &table, &queues,
+                   &queue_all_arg, &live))
         return NULL;
+    if (!PyArray_Check(live) || PyArray_TYPE((PyArrayObject *)live) != NPY_INT64 || PyArray_NDIM((PyArrayObject *)live) != 1
+        || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)live) || !PyArray_ISWRITEABLE((PyArrayObject *)live)
+        || PyArray_SIZE((PyArrayObject *)live) < 5) {
+        PyErr_SetString(PyExc_TypeError, "apply() argument 8 must be RxStats.live, a writable int64 array of 5 or more");
+        return NULL;
+    }
     long long incarnation = PyLong_AsLongLong(inc_arg);
     int queue_all = PyObject_IsTrue(queue_all_arg);
     if ((incarnation == -1 || queue_all < 0) && PyErr_Occurred()) return NULL;
@@ -439,7 +447,19 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
         if (bad) { result = NULL; goto done; }
         changed = 1;
     }
-    result = Py_BuildValue("(OL)", changed ? Py_True : Py_False, (long long)t_ns);
+    {  /* RxStats.note */
+        int64_t *stats = (int64_t *)PyArray_DATA((PyArrayObject *)live);
+        Py_ssize_t window = PyArray_SIZE((PyArrayObject *)live) - 4;
+        struct timespec ts;
+        clock_gettime(CLOCK_REALTIME, &ts);
+        stats[0]++;
+        stats[4 + stats[1] % window] = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec - t_ns;
+        stats[1]++;
+        stats[2] += changed;
+        stats[3] = t_ns;
+    }
+    result = changed ? Py_True : Py_False;
+    Py_INCREF(result);
 
 done:
     for (Py_ssize_t k = 0; k < got + (got < ne ? 1 : 0) && k < MAX_ENTRIES; k++) {
@@ -781,8 +801,8 @@ static PyObject *init(PyObject *self, PyObject *ext) {
 }
 
 static PyMethodDef methods[] = {
-    {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all)"
-     " -> (changed, t_ns), or None for the Python path"},
+    {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all,"
+     " live) -> changed, or None for the Python path"},
     {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
     {"commit", (PyCFunction)(void (*)(void))commit, METH_FASTCALL, "commit(values, plans, t_ns, incarnation, seqs, table, pending_state,"
      " pending_stream, histories) -> seqs, or None for the Python path"},

@@ -16,7 +16,6 @@ import os
 import queue
 import threading
 import time
-from array import array
 from collections import deque
 from dataclasses import dataclass, field
 from functools import partial
@@ -96,25 +95,38 @@ def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
 class RxStats:
     """Counters of what this process received, for its health variable."""
 
+    FRAMES, NOTED, CHANGES, LAST_T = range(4)  # the slots of `live` before its ring of latencies
+
     def __init__(self, window: int = 4096) -> None:
-        self.frames = 0
         self.rejected = 0
         self.lost = 0  # stream samples missing even after a repair
         self.repairs = 0  # gaps repaired from the owner's stream history
         self.last_error = ""
-        # a ring of int64s: numpy reads it without a copy, and storing one costs a tenth of a numpy array's setitem
-        self.latency_ns = array("q", bytes(8 * window))
-        self._n = 0
+        # live frames stored, latencies noted, stores that changed the table (Bus.wait_change), the header time
+        # of the last live frame, then the ring of the last `window` transit latencies (ns): dsim._wire.apply
+        # notes its frames here itself
+        self.live = np.zeros(4 + window, np.int64)
 
-    def latency(self, ns: int) -> None:
-        self.latency_ns[self._n % len(self.latency_ns)] = ns
-        self._n += 1
+    @property
+    def frames(self) -> int:
+        return int(self.live[self.FRAMES])
+
+    def note(self, frame_t_ns: int | None, changed: bool) -> None:
+        """What dsim._wire.apply notes of the frames it stores, for those of the Python path (frame_t_ns: the
+        header time of a live frame; None for merged catch-ups, which carry no transit time)."""
+        live = self.live
+        if frame_t_ns is not None:
+            live[self.FRAMES] += 1
+            live[4 + live[self.NOTED] % (len(live) - 4)] = time.time_ns() - frame_t_ns
+            live[self.NOTED] += 1
+            live[self.LAST_T] = frame_t_ns
+        live[self.CHANGES] += changed
 
     def latency_us(self) -> tuple[float, float]:
-        n = min(self._n, len(self.latency_ns))
+        n = min(int(self.live[self.NOTED]), len(self.live) - 4)
         if not n:
             return (float("nan"), float("nan"))
-        p50, p99 = p50_p99(np.frombuffer(self.latency_ns, np.int64, n))
+        p50, p99 = p50_p99(self.live[4:4 + n])
         return p50 / 1e3, p99 / 1e3
 
 
@@ -181,7 +193,6 @@ class Bus:
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
         self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
-        self._generation = 0  # bumped on every received change, for wait_change()
         self._budget, self._budget_t = BURST, 0.0  # token bucket of the sync rate limit
         self._flush_at: float | None = None
         self._wake = threading.Event()
@@ -389,7 +400,8 @@ class Bus:
     # ------------------------------------------------------------------ reading
     def read(self, name: str) -> Sample | None:
         """The latest value of a variable (None before the first one arrives). Never blocks."""
-        self._check_readable(name)
+        if not self._want_cache.get(name):  # the cache first: a read of an input at every tick of a 1 kHz loop
+            self._check_readable(name)
         s = self._table.get(name)
         return None if s is None else _sample(s)
 
@@ -414,7 +426,7 @@ class Bus:
     def take(self, name: str) -> list[Sample]:
         """Every sample of a stream input (of any input, after queue_all()) received since the last take,
         oldest first."""
-        if not self._wants(name):
+        if not (self._want_cache.get(name) or self._wants(name)):
             raise VarError(f"{name} is not an input of {self.process}")
         with self._lock:
             q = self._queues.get(name)
@@ -448,10 +460,11 @@ class Bus:
     def wait_change(self, timeout: float | None = None) -> bool:
         """Block until a value arrives from another process; False on timeout."""
         with self._changed:
-            start = self._generation
+            live, k = self.rx.live, RxStats.CHANGES
+            start = int(live[k])
             self._waiting += 1
             try:
-                return self._changed.wait_for(lambda: self._generation != start or self._closed.is_set(), timeout)
+                return self._changed.wait_for(lambda: live[k] != start or self._closed.is_set(), timeout)
             finally:
                 self._waiting -= 1
 
@@ -521,10 +534,11 @@ class Bus:
             with self._lock:
                 peer = self._peers.get(sender)
                 if peer is not None and peer.plans is not None and not peer.syncing:
-                    done = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table,
-                                              self._queues, self._queue_all)
-                    if done is not None:
-                        self._stored(peer, done[0], done[1])
+                    changed = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table,
+                                                 self._queues, self._queue_all, self.rx.live)
+                    if changed is not None:
+                        if changed and self._waiting:
+                            self._changed.notify_all()
                         return
         try:
             frame = codec.decode_frame(payload, self.max_frame_bytes, arrays=False)
@@ -608,17 +622,9 @@ class Bus:
                 if q is None:
                     q = self._queues[name] = deque(maxlen=self.queue_len)
                 q.append(s)
-        self._stored(peer, changed, frame_t_ns)
-
-    def _stored(self, peer: Peer, changed: bool, frame_t_ns: int | None) -> None:
-        """After a frame's entries are stored (caller holds the lock): count a live one, wake the waiters."""
-        if frame_t_ns is not None:
-            self.rx.frames += 1
-            self.rx.latency(time.time_ns() - frame_t_ns)
-        if changed:
-            self._generation += 1
-            if self._waiting:
-                self._changed.notify_all()
+        self.rx.note(frame_t_ns, changed)
+        if changed and self._waiting:
+            self._changed.notify_all()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         process = keys.last(sample.key_expr)
@@ -747,7 +753,7 @@ class Bus:
             current = [f for f in snapshots + held if f.incarnation == peer.incarnation]
             peer.pending.extend(f for f in held if f.incarnation != peer.incarnation)
             self._apply(peer, peer.incarnation, _merge(current))
-            self.rx.frames += sum(f.incarnation == peer.incarnation for f in held)
+            self.rx.live[RxStats.FRAMES] += sum(f.incarnation == peer.incarnation for f in held)
 
     def _plans(self, specs: dict[str, Var]) -> dict[str, tuple | None]:
         """dsim._wire.apply's plans for a peer's variables: those read here with a fast path, None for those not read."""

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsim import codec
-from dsim.bus import Bus, Peer
+from dsim.bus import Bus, Peer, RxStats
 from dsim.spec import Var
 
 rx = codec.native
@@ -74,7 +74,7 @@ def python_path(b: Bus, peer: Peer, payload: bytes) -> None:
 
 def c_path(b: Bus, peer: Peer, payload: bytes):
     with b._lock:
-        return rx.apply(payload, "p", peer.incarnation, peer.plans, b._table, b._queues, b._queue_all)
+        return rx.apply(payload, "p", peer.incarnation, peer.plans, b._table, b._queues, b._queue_all, b.rx.live)
 
 
 def same_value(a, b) -> bool:
@@ -107,10 +107,12 @@ def compare(frames: list[bytes], queue_all: bool = False) -> list:
             python_path(bc, pc, payload)
         else:
             assert not bp.rejected, f"the C path took a frame that Python refused in part: {bp.rejected}"
-            assert got[1] == codec.decode_frame(payload, arrays=False).t_ns
+            assert bc.rx.live[RxStats.LAST_T] == codec.decode_frame(payload, arrays=False).t_ns
         bp.rejected.clear()
         bc.rejected.clear()
         assert same_rows(bc._table, bp._table)
+        slots = [RxStats.FRAMES, RxStats.NOTED, RxStats.CHANGES, RxStats.LAST_T]
+        assert list(bc.rx.live[slots]) == list(bp.rx.live[slots]), "apply notes frames as RxStats.note does"
         for name in set(bc._queues) | set(bp._queues):
             qc, qp = list(bc._queues.get(name, ())), list(bp._queues.get(name, ()))
             assert len(qc) == len(qp) and all(same_value(a[0], b[0]) and a[1:4] == b[1:4] for a, b in zip(qc, qp))
@@ -138,7 +140,7 @@ def test_the_usual_frames_take_the_fast_path_and_store_what_python_stores():
         frames.append(frame(entries, seq=k))
     taken = compare(frames)
     assert all(t is not None for t in taken[1:]), "the stream's queue is made by Python, then C takes over"
-    assert taken[1][0] is True
+    assert taken[1] is True
 
 
 def test_the_table_keeps_arrays_of_the_spec_read_only_and_reshaped():
@@ -433,7 +435,8 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
 
 @pytest.mark.parametrize("call", [
     lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
-    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False),
+    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64)),
+    lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5)),
 ])
 def test_wrong_arguments_are_a_type_error_that_names_them(call):
     with pytest.raises(TypeError, match=r"\(\) (argument \d must be|takes \d+ arguments)"):

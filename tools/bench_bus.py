@@ -33,8 +33,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from dsim import codec
-from dsim.bus import Bus, Peer, zenoh_config
+from dsim import codec, keys
+from dsim.bus import Bus, RxStats, zenoh_config
 from dsim.rate import RateLoop, lower_timer_slack
 from dsim.runtime import Process
 from dsim.spec import Var
@@ -162,7 +162,7 @@ def gaps(runs: list[list[int]]) -> int:
 # ---------------------------------------------------------------------------------------------- worker roles
 class RecordingBus(Bus):
     """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable
-    (just after they are stored: Bus._stored), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
+    (Bus._on_frame has stored them and returned), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
 
     def __init__(self, *args: Any, source: str, state: str, **kw: Any) -> None:
         super().__init__(*args, **kw)
@@ -172,21 +172,20 @@ class RecordingBus(Bus):
         self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
         self.sent_ns: list[int] = []  # frame header t_ns
         self.rx_path: list[int] = []  # readable − entry into Bus._on_frame: dsim's own share of the latency
-        self._entered = 0
         self.state_skips = self.state_skipped = self.stale_gaps = 0
         self._last_state = self._last_arrival = 0
 
     def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
-        self._entered = time.time_ns()
+        entered = time.time_ns()
+        live = self.rx.live
+        frames = live[RxStats.FRAMES]
         super()._on_frame(sample, sender)
-
-    def _stored(self, peer: Peer, changed: bool, frame_t_ns: int | None) -> None:
-        super()._stored(peer, changed, frame_t_ns)
-        if frame_t_ns is None or not self.recording or peer.process != self.source:
-            return  # only live frames: merged catch-ups after a repair carry no transit time
+        if not self.recording or live[RxStats.FRAMES] == frames or (sender or keys.last(sample.key_expr)) != self.source:
+            return  # only live frames (RxStats counts them), not blobs or catch-ups after a repair
         now = time.time_ns()
+        frame_t_ns = int(live[RxStats.LAST_T])
         self.lat_frame.append(now - frame_t_ns)
-        self.rx_path.append(now - self._entered)
+        self.rx_path.append(now - entered)
         self.sent_ns.append(frame_t_ns)
         row = self._table.get(self.state)
         if row is not None and row[2] != self._last_state:  # this frame brought a new value of the state
@@ -576,12 +575,12 @@ NOTES = [
     "Ring: worker I owns wI.state (float64 (12,), state) and wI.stream (float64 (3,), stream) and reads those of "
     "worker (I+1)%N. Each tick: one bus.write_many of both, bus.end_step(), bus.read of the neighbour's state, "
     "bus.take of its stream.",
-    "dsim latency = time.time_ns() just after Bus._apply stored the frame (subclass override, lock still held; "
-    "Bus.read does not take the lock, so the value is readable) minus the frame header t_ns set in Bus._send; "
+    "dsim latency = time.time_ns() just after Bus._on_frame returned (subclass override: the frame is stored, "
+    "the lock released) minus the frame header t_ns set in Bus._send (RxStats.live keeps the last one); "
     "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
     "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit. "
     "receive_path_us is the part spent in dsim on the receiving side: from entering Bus._on_frame (zenoh's "
-    "callback) to the same stored moment (decode, checks against the specs, store).",
+    "callback) to the same readable moment (decode, checks against the specs, store).",
     "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
     "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
     "latency = time.time_ns() in the subscriber callback after payload.to_bytes() and unpacking the prefix "
