@@ -43,6 +43,9 @@ class GcPauses:
 
     def __init__(self) -> None:
         self.count, self.max_ms, self._t0 = 0, 0.0, 0.0
+        # counted once: gc.get_freeze_count() walks the whole frozen list, 5-10 ms holding the GIL in a rig process
+        # (it was read with every health reading, and each one held the timed loop up as long)
+        self.frozen = gc.get_freeze_count()
         gc.callbacks.append(self._on_gc)
 
     def _on_gc(self, phase: str, info: dict[str, int]) -> None:
@@ -294,7 +297,7 @@ class Process:
             "tx_frames": self.bus.tx_frames, "rx_frames": rx.frames, "rx_rejected": rx.rejected, "rx_lost": rx.lost,
             "rx_repairs": rx.repairs,
             "rx_latency_p50_us": lat50, "rx_latency_p99_us": lat99,
-            "gc_frozen": gc.get_freeze_count(), "gc_collections": self._gc.count if self._gc else 0,
+            "gc_frozen": self._gc.frozen if self._gc else 0, "gc_collections": self._gc.count if self._gc else 0,
             "gc_pause_max_ms": round(self._gc.max_ms, 3) if self._gc else 0.0,
             "last_error": self.last_error if self.state == "fault" else (  # a crash's cause first
                 self.fault or self.safe or self.last_error or rx.last_error),
