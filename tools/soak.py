@@ -12,12 +12,20 @@ Per process: missed ticks (skipped, never run) and late ones (overruns) as a sha
 largest p99; the garbage collector's collections in the window and its longest pause; RSS after the warm-up, at the end, and the growth between, with the slope of a line through
 the readings (a leak shows as a steady slope, a one-off allocation does not). Targets (issue 8): < 0.1 %
 missed ticks, < 10 % memory growth.
+
+The machine's floor, in the same run: beside the rig, for each rate and real-time priority of its timed
+processes, an empty RateLoop (`floor`; per process `floor_missed_pct`, `floor_late_pct`). A virtual machine
+whose vCPUs stall now and then for milliseconds makes even that loop miss ticks; what a process misses above
+its floor is its own.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,6 +39,8 @@ sys.path.insert(0, str(ROOT / "tools"))
 from bench_rig import cpu_s, running_rig  # noqa: E402
 
 from dsim.cli import health  # noqa: E402
+from dsim.config import load  # noqa: E402
+from dsim.rate import RateLoop, lower_timer_slack  # noqa: E402
 
 
 def process_pids(bus, names: list[str]) -> dict[str, int]:
@@ -84,13 +94,55 @@ def summarise(readings: list[dict], t: list[float]) -> dict:
     return out
 
 
+def probe(rate: float, priority: int, seconds: float) -> dict:
+    """An empty RateLoop at `rate` (SCHED_FIFO `priority`, 0: normal): the ticks this machine misses and is late
+    for with no work at all, at the same time as the rig, its floor for a loop of that rate and priority."""
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except PermissionError:
+            return {"rate_hz": rate, "realtime": priority, "error": "SCHED_FIFO needs root or CAP_SYS_NICE"}
+    lower_timer_slack()
+    gc.freeze()
+    loop = RateLoop(rate)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        loop.wait()
+        loop.step_done()
+    ticks = loop.ticks + loop.skipped
+    return {"rate_hz": rate, "realtime": priority, "ticks": ticks, "missed_pct": round(100.0 * loop.skipped / ticks, 4),
+            "late_pct": round(100.0 * loop.overruns / ticks, 4), "late_p99_us": round(loop.stats()["late_p99_us"], 1)}
+
+
+def start_probes(kinds: set[tuple[float, int]], seconds: float) -> dict[tuple[float, int], subprocess.Popen]:
+    return {k: subprocess.Popen([sys.executable, __file__, "--probe", str(k[0]), str(k[1]), str(seconds)],
+                                stdout=subprocess.PIPE, text=True) for k in sorted(kinds)}
+
+
+def probe_results(probes: dict[tuple[float, int], subprocess.Popen], timeout: float) -> dict[tuple[float, int], dict]:
+    out = {}
+    for k, pr in probes.items():
+        try:
+            text, _ = pr.communicate(timeout=timeout)
+            out[k] = json.loads(text)
+        except (subprocess.TimeoutExpired, json.JSONDecodeError):
+            pr.kill()
+            out[k] = {"rate_hz": k[0], "realtime": k[1], "error": "the probe gave no result"}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None and sys.argv[1:2] == ["--probe"]:  # a floor probe (start_probes): RATE PRIORITY SECONDS
+        rate, priority, seconds = sys.argv[2:5]
+        print(json.dumps(probe(float(rate), int(priority), float(seconds))))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hosts", type=Path, default=ROOT / "hosts.yaml")
     ap.add_argument("--host", default=None)
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--interval", type=float, default=10.0, help="seconds between readings")
     ap.add_argument("--warmup", type=float, default=20.0, help="seconds before the first reading")
+    ap.add_argument("--no-floor", action="store_true", help="no empty loops beside the rig (see probe())")
     a = ap.parse_args(argv)
     if not (a.minutes > 0 and a.interval > 0 and a.warmup >= 0):
         ap.error("--minutes and --interval must be > 0, --warmup >= 0")
@@ -100,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
         say(f"all running; warm-up {a.warmup:g} s")
         time.sleep(a.warmup)
         pids = process_pids(bus, names)
+        cfg = load(a.hosts)
+        kinds = {(float(h["target_hz"]), cfg.process(n).realtime) for n in names
+                 if (h := health(bus, n)).get("target_hz")}
+        probes = {} if a.no_floor else start_probes(kinds, 60.0 * a.minutes)
         t0 = time.monotonic()
         end = t0 + 60.0 * a.minutes
         while True:
@@ -112,11 +168,17 @@ def main(argv: list[str] | None = None) -> int:
                 break
             say(f"{(now - t0) / 60:.1f} of {a.minutes:g} min")
             time.sleep(min(a.interval, max(0.0, end - time.monotonic())))
+    floor = probe_results(probes, timeout=30.0)
     procs = summarise(readings, t)
+    for n, p in procs.items():
+        f = floor.get((float(p["target_hz"] or 0.0), cfg.process(n).realtime), {})
+        if p["missed_pct"] is not None and "missed_pct" in f:
+            p["floor_missed_pct"], p["floor_late_pct"] = f["missed_pct"], f["late_pct"]
     timed = [p for p in procs.values() if p["missed_pct"] is not None]
     grown = [p for p in procs.values() if p["rss_growth_pct"] is not None]
     report = {"minutes": round(t[-1] / 60, 2), "readings": len(readings),
               "cpu_cores": round(sum(p["cpu_pct"] or 0.0 for p in procs.values()) / 100, 2), "processes": procs,
+              "floor": list(floor.values()),
               "targets": {"missed_lt_0.1pct": all(p["missed_pct"] < 0.1 for p in timed),
                           "memory_growth_lt_10pct": all(p["rss_growth_pct"] < 10 for p in grown)}}
     print(json.dumps(report, indent=1))
