@@ -181,17 +181,36 @@ static int64_t mono_ns(void) {
     return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
 }
 
+/* a plan's value type and rules (Var.wire_plan: vtype, nonfinite, low, high) */
+typedef struct {
+    long vtype;
+    int nonfinite, limited;
+    double lo, hi;
+} Rules;
+
+static Rules rules_of(PyObject *plan) {
+    PyObject *plo = PyTuple_GET_ITEM(plan, 5);
+    Rules r = {PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)), PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)) == 1,
+               plo != Py_None, 0.0, 0.0};
+    if (r.limited) {
+        r.lo = PyFloat_AsDouble(plo);
+        r.hi = PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6));
+    }
+    return r;
+}
+
+/* does a float64 obey the rules; an int64 (which may not be NaN or infinite) */
+static int f8_obeys(double v, const Rules *r) { return obeys(v, r->nonfinite, r->limited, r->lo, r->hi); }
+static int i8_obeys(int64_t v, const Rules *r) { return !r->limited || (exact(v) && obeys((double)v, 1, 1, r->lo, r->hi)); }
+
 /* do count numbers of an array's raw data obey the rules */
-static int array_obeys(long vtype, const unsigned char *raw, Py_ssize_t count, int nonfinite, int limited, double lo,
-                       double hi) {
-    if (vtype == A_F8) {
+static int array_obeys(const Rules *r, const unsigned char *raw, Py_ssize_t count) {
+    if (r->vtype == A_F8) {
         for (Py_ssize_t i = 0; i < count; i++)
-            if (!obeys(f8(raw + 8 * i), nonfinite, limited, lo, hi)) return 0;
-    } else if (vtype == A_I8 && limited) {
-        for (Py_ssize_t i = 0; i < count; i++) {
-            int64_t v = i8(raw + 8 * i);
-            if (!exact(v) || !obeys((double)v, 1, 1, lo, hi)) return 0;
-        }
+            if (!f8_obeys(f8(raw + 8 * i), r)) return 0;
+    } else if (r->vtype == A_I8 && r->limited) {
+        for (Py_ssize_t i = 0; i < count; i++)
+            if (!i8_obeys(i8(raw + 8 * i), r)) return 0;
     }
     return 1;
 }
@@ -216,11 +235,8 @@ static PyObject *view(PyObject *owner, Py_ssize_t offset, PyObject *plan) {
 
 /* the checked value of one entry, or NULL (no exception set) when Python must look at it */
 static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
-    long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
-    int nonfinite = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4));
-    PyObject *plo = PyTuple_GET_ITEM(plan, 5), *phi = PyTuple_GET_ITEM(plan, 6);
-    int limited = plo != Py_None;
-    double lo = limited ? PyFloat_AsDouble(plo) : 0.0, hi = limited ? PyFloat_AsDouble(phi) : 0.0;
+    Rules rules = rules_of(plan);
+    long vtype = rules.vtype;
     if (vtype <= A_B1) {
         int code;
         const unsigned char *data;
@@ -232,7 +248,7 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
             return NULL;
         const unsigned char *raw = data + np;
         Py_ssize_t count = vtype == A_B1 ? n - np : (n - np) / 8;
-        if (!array_obeys(vtype, raw, count, nonfinite, limited, lo, hi)) return NULL;
+        if (!array_obeys(&rules, raw, count)) return NULL;
         return view(payload, (const char *)raw - PyBytes_AS_STRING(payload), plan);
     }
     if (!need(r, 1)) return NULL;
@@ -242,14 +258,14 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
         uint64_t u = be(r->p + 1, 8);
         double d;
         memcpy(&d, &u, 8);
-        if (!obeys(d, nonfinite, limited, lo, hi)) return NULL;
+        if (!f8_obeys(d, &rules)) return NULL;
         r->p += 9;
         return PyFloat_FromDouble(d);
     }
     if (vtype == S_I8) {
         int64_t v;
         if (!rd_int(r, &v)) return NULL;
-        if (limited && (!exact(v) || !obeys((double)v, 1, 1, lo, hi))) return NULL;
+        if (!i8_obeys(v, &rules)) return NULL;
         return PyLong_FromLongLong(v);
     }
     if (vtype == S_B1 && (c == 0xc2 || c == 0xc3)) {
@@ -487,11 +503,8 @@ static int encode_array(PyObject *plan, PyObject *value, PyObject **arr, PyObjec
     for (int i = 0; i < PyArray_NDIM(a); i++)
         if (PyArray_DIM(a, i) != PyLong_AsSsize_t(PyTuple_GET_ITEM(shape, i))) return 0;
     Py_ssize_t len = PyArray_NBYTES(a);
-    PyObject *plo = PyTuple_GET_ITEM(plan, 5);
-    int limited = plo != Py_None;
-    if (!array_obeys(vtype, PyArray_DATA(a), PyArray_SIZE(a), PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)), limited,
-                     limited ? PyFloat_AsDouble(plo) : 0.0, limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0))
-        return 0;
+    Rules rules = rules_of(plan);
+    if (!array_obeys(&rules, PyArray_DATA(a), PyArray_SIZE(a))) return 0;
     PyObject *prefix = PyTuple_GET_ITEM(plan, 1);
     Py_ssize_t np = PyBytes_GET_SIZE(prefix);
     PyObject *wire = PyBytes_FromStringAndSize(NULL, np + len);
@@ -528,21 +541,16 @@ static PyObject *encode(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 /* Var.encode of a scalar, for the exact Python types whose canonical value is the object itself (a float
  * for float64, an int for int64, a bool for bool): 1 with a new reference in *v, 0 for Python */
 static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
-    long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
-    PyObject *plo = PyTuple_GET_ITEM(plan, 5);
-    int limited = plo != Py_None;
-    double lo = limited ? PyFloat_AsDouble(plo) : 0.0, hi = limited ? PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 6)) : 0.0;
-    if (vtype == S_F8) {
-        if (!PyFloat_CheckExact(value)
-            || !obeys(PyFloat_AS_DOUBLE(value), PyObject_IsTrue(PyTuple_GET_ITEM(plan, 4)) == 1, limited, lo, hi))
-            return 0;
-    } else if (vtype == S_I8) {
+    Rules rules = rules_of(plan);
+    if (rules.vtype == S_F8) {
+        if (!PyFloat_CheckExact(value) || !f8_obeys(PyFloat_AS_DOUBLE(value), &rules)) return 0;
+    } else if (rules.vtype == S_I8) {
         int overflow;
         if (!PyLong_CheckExact(value)) return 0;
         long long i = PyLong_AsLongLongAndOverflow(value, &overflow);
         if (overflow || (i == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
-        if (limited && (!exact(i) || !obeys((double)i, 1, 1, lo, hi))) return 0;
-    } else if (vtype != S_B1 || !PyBool_Check(value)) {
+        if (!i8_obeys(i, &rules)) return 0;
+    } else if (rules.vtype != S_B1 || !PyBool_Check(value)) {
         return 0;
     }
     *v = Py_NewRef(value);
