@@ -95,7 +95,7 @@ def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
 class RxStats:
     """Counters of what this process received, for its health variable."""
 
-    FRAMES, NOTED, CHANGES, LAST_T = range(4)  # the slots of `live` before its ring of latencies
+    FRAMES, NOTED, CHANGES, LAST_T, RING = range(5)  # the slots of `live`; its ring of latencies starts at RING
 
     def __init__(self, window: int = 4096) -> None:
         self.rejected = 0
@@ -105,7 +105,7 @@ class RxStats:
         # live frames stored, latencies noted, stores that changed the table (Bus.wait_change), the header time
         # of the last live frame, then the ring of the last `window` transit latencies (ns): dsim._wire.apply
         # notes its frames here itself
-        self.live = np.zeros(4 + window, np.int64)
+        self.live = np.zeros(self.RING + window, np.int64)
 
     @property
     def frames(self) -> int:
@@ -117,16 +117,16 @@ class RxStats:
         live = self.live
         if frame_t_ns is not None:
             live[self.FRAMES] += 1
-            live[4 + live[self.NOTED] % (len(live) - 4)] = time.time_ns() - frame_t_ns
+            live[self.RING + live[self.NOTED] % (len(live) - self.RING)] = time.time_ns() - frame_t_ns
             live[self.NOTED] += 1
             live[self.LAST_T] = frame_t_ns
         live[self.CHANGES] += changed
 
     def latency_us(self) -> tuple[float, float]:
-        n = min(int(self.live[self.NOTED]), len(self.live) - 4)
+        n = min(int(self.live[self.NOTED]), len(self.live) - self.RING)
         if not n:
             return (float("nan"), float("nan"))
-        p50, p99 = p50_p99(self.live[4:4 + n])
+        p50, p99 = p50_p99(self.live[self.RING:self.RING + n])
         return p50 / 1e3, p99 / 1e3
 
 

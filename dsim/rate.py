@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 import time
 
@@ -18,6 +19,16 @@ def lower_timer_slack(ns: int = 1) -> bool:
         return libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         return False
+
+
+def realtime(priority: int) -> bool:
+    """Run this thread, and the threads it starts from now on, at SCHED_FIFO `priority`; False without the
+    right to (root, CAP_SYS_NICE or an rtprio limit)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return False
+    return True
 
 
 def p50_p99(a: np.ndarray) -> tuple[float, float]:

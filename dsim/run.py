@@ -10,6 +10,7 @@ import sys
 from . import __version__
 from .bus import Bus
 from .config import Config, ConfigError, ProcessConf, load
+from .rate import realtime
 from .runtime import Process
 
 
@@ -40,9 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     if conf.nice:
         os.nice(conf.nice)  # below the timed loops: a training or a search must not make them miss ticks
     if conf.realtime:  # before any thread starts: zenoh's and the runtime's inherit it
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(conf.realtime))
-        except PermissionError:
+        if not realtime(conf.realtime):
             print(f"warning: {conf.name}: realtime {conf.realtime} (SCHED_FIFO) needs root, CAP_SYS_NICE or an "
                   "rtprio limit (limits.conf); it runs at normal priority", file=sys.stderr)
     return build(cfg, conf).serve()

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import subprocess
 import sys
 import time
@@ -40,7 +39,7 @@ from bench_rig import cpu_s, running_rig  # noqa: E402
 
 from dsim.cli import health  # noqa: E402
 from dsim.config import load  # noqa: E402
-from dsim.rate import RateLoop, lower_timer_slack  # noqa: E402
+from dsim.rate import RateLoop, lower_timer_slack, realtime  # noqa: E402
 
 
 def process_pids(bus, names: list[str]) -> dict[str, int]:
@@ -97,11 +96,8 @@ def summarise(readings: list[dict], t: list[float]) -> dict:
 def probe(rate: float, priority: int, seconds: float) -> dict:
     """An empty RateLoop at `rate` (SCHED_FIFO `priority`, 0: normal): the ticks this machine misses and is late
     for with no work at all, at the same time as the rig, its floor for a loop of that rate and priority."""
-    if priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except PermissionError:
-            return {"rate_hz": rate, "realtime": priority, "error": "SCHED_FIFO needs root or CAP_SYS_NICE"}
+    if priority and not realtime(priority):
+        return {"rate_hz": rate, "realtime": priority, "error": "SCHED_FIFO needs root or CAP_SYS_NICE"}
     lower_timer_slack()
     gc.freeze()
     loop = RateLoop(rate)
@@ -153,9 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(a.warmup)
         pids = process_pids(bus, names)
         cfg = load(a.hosts)
-        kinds = {(float(h["target_hz"]), cfg.process(n).realtime) for n in names
-                 if (h := health(bus, n)).get("target_hz")}
-        probes = {} if a.no_floor else start_probes(kinds, 60.0 * a.minutes)
+        kind = {n: (float(h["target_hz"]), cfg.process(n).realtime) for n in names  # timed ones: (rate, priority)
+                if (h := health(bus, n)).get("target_hz")}
+        probes = {} if a.no_floor else start_probes(set(kind.values()), 60.0 * a.minutes)
         t0 = time.monotonic()
         end = t0 + 60.0 * a.minutes
         while True:
@@ -171,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     floor = probe_results(probes, timeout=30.0)
     procs = summarise(readings, t)
     for n, p in procs.items():
-        f = floor.get((float(p["target_hz"] or 0.0), cfg.process(n).realtime), {})
+        f = floor.get(kind.get(n), {})
         if p["missed_pct"] is not None and "missed_pct" in f:
             p["floor_missed_pct"], p["floor_late_pct"] = f["missed_pct"], f["late_pct"]
     timed = [p for p in procs.values() if p["missed_pct"] is not None]
