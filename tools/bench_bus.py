@@ -43,6 +43,7 @@ READY_TIMEOUT = 30.0  # s for a worker to see its peer and get the start signal
 PRE_PERIOD = 0.01  # s between writes before the measurement, and the polling interval of every wait
 START_LEAD = 0.3  # s from the start signal to the start of the measurement
 DRAIN = 0.3  # s a ring worker keeps receiving after its window
+SYNC50_ROUNDS = 5  # sync50 steps taken in turn this many times
 EXIT_TIMEOUT = 20.0  # s a worker has, after its window, to exit before it is killed
 STALE_NS = 10_000_000  # a state input that got no newer value for this long counts as a stale gap
 HEAD = struct.Struct("<qq")  # baseline payload prefix: sent t_ns, frame seq
@@ -127,7 +128,7 @@ def timed_loop(rate: float, seconds: float, step: Callable[[], Any]) -> tuple[di
         step()
         loop.step_done()
     w1, c1 = time.perf_counter(), time.process_time()
-    stats = {"cpu_pct": round(100.0 * (c1 - c0) / (w1 - w0), 2),
+    stats = {"cpu_pct": round(100.0 * (c1 - c0) / (w1 - w0), 2), "cpu_s": c1 - c0, "wall_s": w1 - w0,
              "cpu_us_per_tick": round(1e6 * (c1 - c0) / max(1, len(late)), 1), "ticks": len(late),
              "overruns": loop.overruns, "skipped": loop.skipped}
     return stats, np.asarray(late) * 1e9
@@ -328,8 +329,9 @@ def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
 
 
 def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
-    """50 float64 scalars, all changed every tick: --seconds/2 with 50 × write, then --seconds/2 with write_many,
-    then --seconds/2 of the baseline: the frame write_many would send, encoded and put with plain zenoh."""
+    """50 float64 scalars, all changed every tick: 50 × write, write_many, and the baseline (the frame write_many
+    would send, encoded and put with plain zenoh), --seconds/2 each, taken in turn in SYNC50_ROUNDS rounds so that
+    the machine's drift over the phase weighs on all three alike."""
     names = [f"s50w.x{k:02d}" for k in range(50)]
     bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a.router), outputs=[Var(n) for n in names])
     counter = itertools.count()
@@ -358,15 +360,29 @@ def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
                                    congestion_control=zenoh.CongestionControl.DROP)
     try:
         sleep_until(start_after(sync, many))
-        out = {}
-        for label, step in (("write", each), ("write_many", many), ("plain_zenoh", plain)):
-            tx0 = bus.tx_frames
-            stats, late = timed_loop(a.rate, a.seconds / 2, step)
-            out[label] = {**stats, "tx_frames": bus.tx_frames - tx0, "lateness_us": dist_us(late)}
-        sync.result(out)
+        steps = (("write", each), ("write_many", many), ("plain_zenoh", plain))
+        rounds: dict[str, list[tuple[dict[str, Any], np.ndarray, list[int]]]] = {label: [] for label, _ in steps}
+        for _ in range(SYNC50_ROUNDS):
+            for label, step in steps:
+                tx0, t0 = bus.tx_frames, time.time_ns()
+                stats, late = timed_loop(a.rate, a.seconds / 2 / SYNC50_ROUNDS, step)
+                rounds[label].append(({**stats, "tx_frames": bus.tx_frames - tx0}, late, [t0, time.time_ns()]))
+        sync.result({label: pooled(r) for label, r in rounds.items()})
     finally:
         bus.close()
     return 0
+
+
+def pooled(rounds: list[tuple[dict[str, Any], np.ndarray, list[int]]]) -> dict[str, Any]:
+    """One sync50 step's rounds as one window: CPU over their summed time, every tick's lateness, and the
+    rounds' wall-clock windows (ns), by which the reader's samples are told apart."""
+    cpu, wall = sum(s["cpu_s"] for s, _, _ in rounds), sum(s["wall_s"] for s, _, _ in rounds)
+    ticks = sum(s["ticks"] for s, _, _ in rounds)
+    return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_pct_rounds": [s["cpu_pct"] for s, _, _ in rounds],
+            "cpu_us_per_tick": round(1e6 * cpu / max(1, ticks), 1), "ticks": ticks,
+            **{k: sum(s[k] for s, _, _ in rounds) for k in ("overruns", "skipped", "tx_frames")},
+            "lateness_us": dist_us(np.concatenate([late for _, late, _ in rounds])),
+            "windows_ns": [w for _, _, w in rounds]}
 
 
 def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
@@ -383,11 +399,10 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
         sleep_until(t0)
         bus.recording = True
         w0, c0 = time.perf_counter(), time.process_time()
-        sleep_until(t0 + a.seconds)
+        sleep_until(t0 + 1.5 * a.seconds)  # the writer's three steps, in turn
         cpu = 100.0 * (time.process_time() - c0) / (time.perf_counter() - w0)
         time.sleep(DRAIN)
         bus.recording = False
-        sleep_until(t0 + 1.5 * a.seconds + DRAIN)  # the writer's plain-zenoh window
         plain.undeclare()
         sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame),
                      "rx_rejected": bus.rx.rejected},
@@ -598,12 +613,12 @@ NOTES = [
     "unread). CPU %: time.process_time() delta / wall delta over the window, all threads of the process; "
     "cpu_us_per_tick = that CPU time / ticks run, which stays meaningful when the machine is saturated (then "
     "CPU % is capped by what the scheduler gives and ticks get skipped).",
-    "sync50: one writer process owning 50 float64 scalars (state), all changed every tick at --rate: "
-    "first --seconds/2 with 50 bus.write calls + end_step, then --seconds/2 with one bus.write_many of 50 + "
-    "end_step; then, as the baseline, --seconds/2 in which each tick builds the same 50 values and puts the "
-    "frame write_many would send (codec.encode_frame of the same entries) with a plain zenoh publisher "
-    "(DATA_HIGH/DROP) to a plain subscriber in the reader; one reader process subscribed to s50w.* that does "
-    "nothing else; CPU % of each window.",
+    "sync50: one writer process owning 50 float64 scalars (state), all changed every tick at --rate, in three "
+    "steps of --seconds/2 each: 50 bus.write calls + end_step; one bus.write_many of 50 + end_step; and, as the "
+    "baseline, building the same 50 values and putting the frame write_many would send (codec.encode_frame of "
+    "the same entries) with a plain zenoh publisher (DATA_HIGH/DROP) to a plain subscriber in the reader. The "
+    "steps take turns in SYNC50_ROUNDS rounds (cpu_pct over all of a step's rounds, cpu_pct_rounds each); one "
+    "reader process subscribed to s50w.* does nothing else (its cpu_pct is over all three steps).",
     "idle: two dsim.runtime.Process subclasses run through Process.serve() (health thread included, it writes "
     "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven "
     "(rate None), whose input idle10.x never changes; CPU % of each whole process over the window.",
@@ -620,10 +635,12 @@ def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str,
     ratio = (round(dsim["latency_us"]["p50"] / baseline["latency_us"]["p50"], 3)
              if dsim["latency_us"]["p50"] and baseline["latency_us"]["p50"] else None)
 
-    t0, ((writer, _), (reader, arr)) = s50
-    split = (t0 + a.seconds / 2) * 1e9
-    sync50 = {label: {**writer[label],
-                      "reader_latency_us": dist_us(arr["lat"][(arr["sent"] < split) == (label == "write")])}
+    _, ((writer, _), (reader, arr)) = s50
+
+    def within(windows: list[list[int]]) -> np.ndarray:
+        return np.logical_or.reduce([(arr["sent"] >= w0) & (arr["sent"] < w1) for w0, w1 in windows])
+
+    sync50 = {label: {**writer[label], "reader_latency_us": dist_us(arr["lat"][within(writer[label]["windows_ns"])])}
               for label in ("write", "write_many")}
     sync50["plain_zenoh"] = writer["plain_zenoh"]
     sync50["reader"] = reader
