@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from processes.optimiser.domain import Domain
-from processes.trainer.rbf import GROUPS, OnboardModel, trend_features
+from processes.trainer.rbf import GROUPS, OnboardModel, lift_features, trend_features
 
 
 def perturbed(sizes=(3, 4), dim=3, seed=1, trend=False) -> OnboardModel:
@@ -208,10 +208,39 @@ def test_the_trend_is_a_ridge_fit_that_the_networks_learn_on_top_of():
     model.train(x, polar(x))
     assert model.trend.shape == (trend_features(x[:1]).shape[1], 2) and np.all(model.y_mean == 0.0)
     np.testing.assert_allclose(model.predict(xq), polar(xq), atol=2e-4)
-    fit = np.linalg.lstsq(trend_features(x), polar(x), rcond=None)[0]  # the ridge is barely felt
-    np.testing.assert_allclose(model.trend, fit, atol=1e-3)
+    F = trend_features(x)
+    lift = np.linalg.lstsq(F, polar(x)[:, 0], rcond=None)[0]  # the ridge is barely felt
+    np.testing.assert_allclose(model.trend[:, 0], lift, atol=1e-3)
+    # CD's trend is a polynomial in (CL, u): its first input is the CL trend (over twice CL's scale)
+    G = lift_features(F, F @ lift / (2.0 * model.y_scale[0]))
+    np.testing.assert_allclose(model.trend[:, 1], np.linalg.lstsq(G, polar(x)[:, 1], rcond=None)[0], atol=1e-3)
     for m in range(2):  # each output alone keeps its own trend column
         np.testing.assert_allclose(model.network(m).predict(xq)[:, 0], model.predict(xq)[:, m], rtol=1e-12)
+
+
+def test_lift_features_are_the_trend_features_of_the_points_with_the_lift_as_first_input():
+    rng = np.random.default_rng(11)
+    for dim in (2, 3, 6):
+        x, lift = rng.uniform(-1, 1, (7, dim)), rng.uniform(0, 1, 7)
+        with_lift = np.column_stack([lift, x[:, 1:]])
+        np.testing.assert_allclose(lift_features(trend_features(x), lift), trend_features(with_lift), rtol=1e-14)
+
+
+def test_the_drag_trend_fits_a_polar_in_lift_that_alpha_cannot():
+    """CD = k CL(alpha, u)², CL nonlinear in alpha: a polynomial in (CL, u) exactly, not one in (alpha, u)."""
+    rng = np.random.default_rng(12)
+    x, xq = rng.uniform(-1, 1, (120, 6)), rng.uniform(-1, 1, (300, 6))
+
+    def f(x):
+        cl = 0.6 + 0.5 * x[:, 0] + 0.2 * x[:, 0] ** 3 + 0.1 * x[:, 1]
+        return np.column_stack([cl, 0.02 + 0.07 * cl**2 + 0.003 * x[:, 2] ** 2])
+
+    model = OnboardModel((12, 18), seed=3, trend=True)
+    model.train(x, f(x))
+    F = trend_features(x)
+    in_alpha = F @ np.linalg.lstsq(F, f(x)[:, 1], rcond=None)[0] - f(x)[:, 1]
+    err = model.predict(xq)[:, 1] - f(xq)[:, 1]
+    assert np.sqrt(np.mean(err**2)) < 0.1 * np.sqrt(np.mean(in_alpha**2))
 
 
 def test_the_trend_generalises_where_the_networks_alone_do_not():

@@ -14,12 +14,16 @@ neurons, CD: 940, paper §VI-B). Choices:
   mean). On lifting-line data (165 samples, 40 iterations) width 1 gave validation NRMSE 2.7% (CL),
   2.4% (CD) of the output range, near the paper's Table II; 3× wider helps CL (1.8%) but hurts CD (4.9%).
 - `trend` (not the paper's, which is the networks alone): each `train` call first fits a global
-  polynomial by ridge least squares (`trend_features`: quartic in the first input, alpha; quadratic in
-  the others, with their products with alpha and alpha²), and the networks learn what it leaves. The
-  networks alone are 4–8% optimistic in CD at the optimum they predict, more than the whole morphing
-  benefit, so CMA-ES finds the holes between ~170 samples in six dimensions; with the trend the error
-  there is under 0.6% (tools/bench_loop.py). Width 2 then keeps the networks from learning the
-  balance's scatter as bumps.
+  polynomial by ridge least squares (`trend_features`: quartic in the first input; quadratic in the
+  others, with their products with the first and its square), and the networks learn what it leaves.
+  The first output's (CL's) trend is a polynomial in x = (alpha, u); every other output's (CD's) in
+  (CL, u), its first input replaced by the CL trend at x (`lift_features`): at a given lift the drag
+  depends on the shape, and the drag polar is nearer a polynomial in CL than in alpha. On 1491
+  plant points the best polynomial in (alpha, u) misses CD by 0.00096 RMS where CL is 0.5…0.8, as
+  much as the balance's scatter at 8 s; in (CL, u) by 0.00034. The networks alone are 4–8%
+  optimistic in CD at the optimum they predict, more than the whole morphing benefit, so CMA-ES finds
+  the holes between ~170 samples in six dimensions (tools/bench_loop.py). Width 2 then keeps the
+  networks from learning the balance's scatter as bumps.
 - Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
   so prediction and training take one fused pass: one matrix product for all squared distances,
   one exp, one product with the block weight matrix (n_neurons, n_out).
@@ -34,6 +38,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from functools import cache
 from itertools import pairwise
+from math import isqrt
 
 import numpy as np
 
@@ -42,7 +47,7 @@ RIDGE = 1e-6  # the trend's ridge, per sample, on features of order 1 in the cub
 
 
 def trend_features(x: np.ndarray) -> np.ndarray:
-    """(n, 5 + 4 (dim − 1) + (dim − 1) dim / 2) polynomial features of cube points x (n, dim): 1, a .. a⁴ of
+    """(n, 5 + 3 (dim − 1) + (dim − 1) dim / 2) polynomial features of cube points x (n, dim): 1, a .. a⁴ of
     the first input a (alpha), and of the others u: u_i, a u_i, a² u_i and u_i u_j (i <= j)."""
     a, u = x[:, :1], x[:, 1:]
     i, j = _pairs(u.shape[1])
@@ -50,6 +55,19 @@ def trend_features(x: np.ndarray) -> np.ndarray:
 
 
 _POWERS = np.arange(5)
+
+
+def lift_features(F: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """trend_features of the same points with their first input replaced by `lift` (n,), from their
+    trend_features F: only the columns of the first input's powers and products change."""
+    q = (isqrt(9 + 8 * F.shape[1]) - 7) // 2  # the inputs but the first: F has 5 + 3 q + q (q + 1) / 2 columns
+    G = F.copy()
+    lift = lift[:, None]
+    u = F[:, 5:5 + q]
+    G[:, :5] = lift ** _POWERS
+    G[:, 5 + q:5 + 2 * q] = lift * u
+    G[:, 5 + 2 * q:5 + 3 * q] = lift * lift * u
+    return G
 
 
 @cache
@@ -69,6 +87,8 @@ class OnboardModel:
         self.dim, self.lr, self.eps, self.seed = dim, float(lr), float(eps), int(seed)
         # (n_features, n_out) coefficients of the polynomial trend, None without one
         self.trend = np.zeros((trend_features(np.zeros((1, dim))).shape[1], self.n_out)) if trend else None
+        # the CL trend that a model of CD alone (`network(1)`) takes its lift from; None: its own first output
+        self.lift_trend: np.ndarray | None = None
         self.calls = 0  # train calls so far: fixes the standardisation and seeds each call's shuffling
         self.owner = np.repeat(np.arange(self.n_out), self.sizes)  # neuron j belongs to output owner[j]
         n = self.n_neurons
@@ -111,8 +131,23 @@ class OnboardModel:
         np.exp(phi, out=phi)
         y = phi @ w_out + b_out
         if self.trend is not None:
-            y += trend_features(flat) @ self.trend
+            y += self._trend(flat)
         return y.reshape(x.shape[:-1] + (self.n_out,))
+
+    def _trend(self, x: np.ndarray) -> np.ndarray:
+        """(n, n_out) trend at x (n, dim): the first output's on x, the others' on (its value, u)."""
+        F = trend_features(x)
+        if self.lift_trend is not None:
+            return lift_features(F, F @ self.lift_trend) @ self.trend
+        lift = F @ self.trend[:, 0]
+        if self.n_out == 1:
+            return lift[:, None]
+        return np.column_stack([lift, lift_features(F, F @ self._lift_coef()) @ self.trend[:, 1:]])
+
+    def _lift_coef(self) -> np.ndarray:
+        """Coefficients on trend_features of the lift input of the outputs after the first: the CL trend over
+        twice CL's scale (so that its powers stay of order 1 and the ridge weighs on them as on the others)."""
+        return self.trend[:, 0] / (2.0 * self.y_scale[0]) if self.lift_trend is None else self.lift_trend
 
     def rmse(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(n_out,) root mean square error of the predictions at x against targets y (n, n_out)."""
@@ -134,7 +169,13 @@ class OnboardModel:
         if self.trend is not None:
             F = trend_features(x)
             # ridge: well-posed while there are fewer samples than features, and barely felt after
-            self.trend = np.linalg.solve(F.T @ F + RIDGE * len(F) * np.eye(F.shape[1]), F.T @ y)
+            ridge = RIDGE * len(F) * np.eye(F.shape[1])
+            first = 0 if self.lift_trend is not None else 1  # outputs fitted on x: the lift, unless it is given
+            if first:
+                self.trend[:, :1] = np.linalg.solve(F.T @ F + ridge, F.T @ y[:, :1])
+            if self.n_out > first:
+                G = lift_features(F, F @ self._lift_coef())
+                self.trend[:, first:] = np.linalg.solve(G.T @ G + ridge, G.T @ y[:, first:])
         t = self._targets(x, y)
         rng = np.random.default_rng((self.seed, self.calls))
         for _ in range(epochs):
@@ -162,6 +203,8 @@ class OnboardModel:
         for name in ("bias", "G_bias", "y_mean", "y_scale"):
             d[name] = d[name][m:m + 1]
         if "trend" in d:
+            if m > 0 and "lift_trend" not in d:
+                d["lift_trend"] = self._lift_coef().copy()
             d["trend"] = d["trend"][:, m:m + 1]
         d["sizes"] = d["sizes"][m:m + 1]
         return self.from_arrays(d)
@@ -171,6 +214,7 @@ class OnboardModel:
         d = {name: a.copy() for name, a in zip(GROUPS, self._split(self._theta))}
         d |= {"G_" + name: a.copy() for name, a in zip(GROUPS, self._split(self._G))}
         d |= {} if self.trend is None else {"trend": self.trend.copy()}
+        d |= {} if self.lift_trend is None else {"lift_trend": self.lift_trend.copy()}
         return d | {"sizes": np.array(self.sizes), "y_mean": self.y_mean.copy(), "y_scale": self.y_scale.copy(),
                     "lr_eps": np.array([self.lr, self.eps]), "seed_calls": np.array([self.seed, self.calls])}
 
@@ -187,12 +231,17 @@ class OnboardModel:
             if np.shape(d[key]) != dst.shape:
                 raise ValueError(f"{key} has shape {np.shape(d[key])}, expected {dst.shape}")
             dst[...] = d[key]
+        if "lift_trend" in d:
+            if model.trend is None or np.shape(d["lift_trend"]) != model.trend.shape[:1]:
+                raise ValueError(f"lift_trend has shape {np.shape(d['lift_trend'])}, expected a trend's "
+                                 f"{None if model.trend is None else model.trend.shape[:1]}")
+            model.lift_trend = np.array(d["lift_trend"], float)
         model.calls = int(calls)
         return model
 
     def _targets(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """What the networks learn: y less the trend (if any), standardised."""
-        r = y if self.trend is None else y - trend_features(x) @ self.trend
+        r = y if self.trend is None else y - self._trend(x)
         return (r - self.y_mean) / self.y_scale
 
     def _blocks(self) -> list[tuple[int, int]]:
