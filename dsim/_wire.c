@@ -276,19 +276,15 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
 }
 
 /* the table's (value, t_ns, seq, incarnation, rx_ns) tuple, with a fresh rx_ns */
-static PyObject *row(PyObject *value, int64_t t_ns, int64_t seq, PyObject *inc, int64_t mono) {
-    PyObject *t = PyTuple_New(5);
-    if (t == NULL) return NULL;
-    Py_INCREF(value);
-    PyTuple_SET_ITEM(t, 0, value);
-    PyTuple_SET_ITEM(t, 1, PyLong_FromLongLong(t_ns));
-    PyTuple_SET_ITEM(t, 2, PyLong_FromLongLong(seq));
-    Py_INCREF(inc);
-    PyTuple_SET_ITEM(t, 3, inc);
-    PyTuple_SET_ITEM(t, 4, PyLong_FromLongLong(mono));
-    for (int i = 1; i < 5; i++)
-        if (PyTuple_GET_ITEM(t, i) == NULL) { Py_DECREF(t); return NULL; }
-    return t;
+/* a table row (value, t_ns, seq, incarnation, mono_ns) of borrowed objects: the rows of one frame or commit
+ * share their time, incarnation and arrival objects instead of each allocating its own */
+static PyObject *row(PyObject *value, PyObject *t, PyObject *seq, PyObject *inc, PyObject *mono) {
+    PyObject *items[5] = {value, t, seq, inc, mono};
+    PyObject *r = PyTuple_New(5);
+    if (r == NULL) return NULL;
+    for (int i = 0; i < 5; i++)
+        PyTuple_SET_ITEM(r, i, Py_NewRef(items[i]));
+    return r;
 }
 
 /* is the table row of this incarnation: 1 with its seq in *seq, 0 if not (or no row), -1 if its seq is
@@ -365,7 +361,7 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     Entry entries[MAX_ENTRIES];
     Py_ssize_t got = 0;
     PyObject *result = Py_None; /* borrowed None: the Python path takes the frame */
-    PyObject *inc_obj = NULL;
+    PyObject *inc_obj = NULL, *mono = NULL, *t_obj = NULL;
     /* pass 1: decode and check every entry; nothing is stored unless all of them pass */
     for (; got < ne; got++) {
         Entry *e = &entries[got];
@@ -423,7 +419,9 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     /* pass 2: store, oldest first, as Bus._apply */
     inc_obj = PyLong_FromLongLong(incarnation);
     if (inc_obj == NULL) { result = NULL; goto done; }
-    int64_t mono = mono_ns();
+    mono = PyLong_FromLongLong(mono_ns());
+    int64_t t_last = 0;
+    if (mono == NULL) { result = NULL; goto done; }
     int changed = 0;
     for (Py_ssize_t k = 0; k < got; k++) {
         Entry *e = &entries[k];
@@ -443,15 +441,19 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
                 Py_INCREF(item);
                 PyTuple_SET_ITEM(t, i, item);
             }
-            PyObject *m = PyLong_FromLongLong(mono);
-            if (m == NULL) { Py_DECREF(t); result = NULL; goto done; }
-            PyTuple_SET_ITEM(t, 4, m);
+            PyTuple_SET_ITEM(t, 4, Py_NewRef(mono));
             int bad = PyDict_SetItem(table, e->name, t);
             Py_DECREF(t);
             if (bad) { result = NULL; goto done; }
             continue;
         }
-        t = row(e->value, e->t_ns, e->seq, inc_obj, mono);
+        if (t_obj == NULL || e->t_ns != t_last) {  /* a frame's entries mostly share one time */
+            Py_XSETREF(t_obj, PyLong_FromLongLong(e->t_ns));
+            t_last = e->t_ns;
+        }
+        PyObject *seq = t_obj == NULL ? NULL : PyLong_FromLongLong(e->seq);
+        t = seq == NULL ? NULL : row(e->value, t_obj, seq, inc_obj, mono);
+        Py_XDECREF(seq);
         if (t == NULL) { result = NULL; goto done; }
         int bad = PyDict_SetItem(table, e->name, t);
         if (!bad && e->queue != NULL) {
@@ -483,6 +485,8 @@ done:
         Py_XDECREF(entries[k].value);
     }
     Py_XDECREF(inc_obj);
+    Py_XDECREF(mono);
+    Py_XDECREF(t_obj);
     if (result == Py_None) Py_RETURN_NONE;
     return result;
 }
@@ -587,7 +591,7 @@ static PyObject *commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (n > MAX_ENTRIES) Py_RETURN_NONE;
     Write w[MAX_ENTRIES];
     Py_ssize_t got = 0, pos = 0;
-    PyObject *name, *value, *result = Py_None, *out = NULL;
+    PyObject *name, *value, *result = Py_None, *out = NULL, *t = NULL, *mono = NULL;
     /* pass 1: check and encode all; nothing is stored unless every value passes */
     while (PyDict_Next(values, &pos, &name, &value)) {
         Write *e = &w[got];
@@ -610,19 +614,21 @@ static PyObject *commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
         got++;
     }
-    /* pass 2: the table row, the frame entry (and a stream's history), the seqs */
-    int64_t mono = mono_ns();
-    out = PyList_New(got);
+    /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
+     * object for all */
+    t = t_obj == Py_None ? PyLong_FromLongLong(t_ns) : Py_NewRef(t_obj);
+    mono = t == NULL ? NULL : PyLong_FromLongLong(mono_ns());
+    out = mono == NULL ? NULL : PyList_New(got);
     if (out == NULL) { result = NULL; goto done; }
     for (Py_ssize_t k = 0; k < got; k++) {
         Write *e = &w[k];
         PyObject *seq = PyLong_FromLongLong(e->seq);
-        PyObject *row_ = seq == NULL ? NULL : row(e->value, t_ns, e->seq, inc, mono);
+        PyObject *row_ = seq == NULL ? NULL : row(e->value, t, seq, inc, mono);
         PyObject *entry = row_ == NULL ? NULL : PyTuple_New(4);
         if (entry != NULL) {
             PyTuple_SET_ITEM(entry, 0, Py_NewRef(e->name));
             PyTuple_SET_ITEM(entry, 1, Py_NewRef(seq));
-            PyTuple_SET_ITEM(entry, 2, Py_NewRef(PyTuple_GET_ITEM(row_, 1)));
+            PyTuple_SET_ITEM(entry, 2, Py_NewRef(t));
             PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
         }
         int bad = entry == NULL || PyDict_SetItem(seqs, e->name, seq) || PyDict_SetItem(table, e->name, row_);
@@ -656,6 +662,8 @@ done:
         Py_DECREF(w[k].wired);
     }
     Py_XDECREF(out);
+    Py_XDECREF(t);
+    Py_XDECREF(mono);
     if (result == Py_None) Py_RETURN_NONE;
     return result;
 }

@@ -261,7 +261,16 @@ class Bus:
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
         """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
-        return self.write_many({name: value}, t_ns)[0]
+        if self._write_plans is not None:
+            # write_many's C path inline: at 50 writes a ms the Python call saved is a sixth of the writer's CPU
+            with self._lock:
+                seqs = codec.native.commit({name: value}, self._write_plans, t_ns, self.incarnation, self._seq,
+                                           self._table, self._pending_state, self._pending_stream, self._history)
+                if seqs is not None:
+                    if self._waiting:
+                        self._changed.notify_all()
+                    return seqs[0]
+        return self.write_many({name: value}, t_ns)[0]  # a value C leaves to Python, or a refusal
 
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
         """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
