@@ -420,8 +420,8 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     inc_obj = PyLong_FromLongLong(incarnation);
     if (inc_obj == NULL) { result = NULL; goto done; }
     mono = PyLong_FromLongLong(mono_ns());
-    int64_t t_last = 0;
     if (mono == NULL) { result = NULL; goto done; }
+    int64_t t_last = 0;
     int changed = 0;
     for (Py_ssize_t k = 0; k < got; k++) {
         Entry *e = &entries[k];

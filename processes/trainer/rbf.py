@@ -137,12 +137,17 @@ class OnboardModel:
     def _trend(self, x: np.ndarray) -> np.ndarray:
         """(n, n_out) trend at x (n, dim): the first output's on x, the others' on (its value, u)."""
         F = trend_features(x)
-        if self.lift_trend is not None:
-            return lift_features(F, F @ self.lift_trend) @ self.trend
-        lift = F @ self.trend[:, 0]
-        if self.n_out == 1:
-            return lift[:, None]
-        return np.column_stack([lift, lift_features(F, F @ self._lift_coef()) @ self.trend[:, 1:]])
+        on_x = self._on_x
+        y = np.empty((len(F), self.n_out))
+        y[:, :on_x] = F @ self.trend[:, :on_x]
+        if self.n_out > on_x:
+            y[:, on_x:] = lift_features(F, F @ self._lift_coef()) @ self.trend[:, on_x:]
+        return y
+
+    @property
+    def _on_x(self) -> int:
+        """How many leading outputs have their trend on x: the lift (1), unless a given `lift_trend` stands for it."""
+        return 1 if self.lift_trend is None else 0
 
     def _lift_coef(self) -> np.ndarray:
         """Coefficients on trend_features of the lift input of the outputs after the first: the CL trend over
@@ -170,12 +175,12 @@ class OnboardModel:
             F = trend_features(x)
             # ridge: well-posed while there are fewer samples than features, and barely felt after
             ridge = RIDGE * len(F) * np.eye(F.shape[1])
-            first = 0 if self.lift_trend is not None else 1  # outputs fitted on x: the lift, unless it is given
-            if first:
-                self.trend[:, :1] = np.linalg.solve(F.T @ F + ridge, F.T @ y[:, :1])
-            if self.n_out > first:
+            on_x = self._on_x
+            if on_x:
+                self.trend[:, :on_x] = np.linalg.solve(F.T @ F + ridge, F.T @ y[:, :on_x])
+            if self.n_out > on_x:
                 G = lift_features(F, F @ self._lift_coef())
-                self.trend[:, first:] = np.linalg.solve(G.T @ G + ridge, G.T @ y[:, first:])
+                self.trend[:, on_x:] = np.linalg.solve(G.T @ G + ridge, G.T @ y[:, on_x:])
         t = self._targets(x, y)
         rng = np.random.default_rng((self.seed, self.calls))
         for _ in range(epochs):
