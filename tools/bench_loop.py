@@ -14,8 +14,11 @@ the newest model (search.py defaults), measured and trained on. Reported per see
 reduction of the best measured sample (report.best_index, with the final model) and of the last one, as a share of the
 plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
 CD, negative: optimistic). "best" is rated by the final model, as the report does; "best_by_readings" by
-the sample's own readings. It separates the algorithm from the rig: what it shows, the experiment
-cannot beat. One JSON object; progress on stderr.
+the sample's own readings. With --offline CLT..., the final model then predicts the optimum at each
+CLT as tools/predict_offline.py does (the same Trainer on the same samples in the same order: the same
+model), and the true CD of each predicted shape trimmed to its CLT is compared with the plant's optimum
+(`offline`: % above it, per CLT; the issue's target is 1 %). It separates the algorithm from the rig:
+what it shows, the experiment cannot beat. One JSON object; progress on stderr.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 from processes.balance import PROCESS as Balance  # noqa: E402
 from processes.balance.noise import average_std  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
-from processes.optimiser.offline import PAPER_MODEL, Trainer, physical_predict  # noqa: E402
+from processes.optimiser.offline import PAPER_MODEL, Trainer, physical_predict, predict_optima  # noqa: E402
 from processes.optimiser.reduction import AREA_M2  # noqa: E402
 from processes.optimiser.report import best_index  # noqa: E402
 from processes.optimiser.search import search  # noqa: E402
@@ -46,6 +49,7 @@ from processes.optimiser.wander import wander  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import Plant, TrimError  # noqa: E402
+from tools.predict_offline import against_truth  # noqa: E402
 
 V, RHO = 15.0, 1.225
 
@@ -86,7 +90,8 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
     return 100.0 * (1.0 - CD / plant.trim(CL, np.zeros(len(plant.y_act)), V, RHO).CD)
 
 
-def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict) -> dict:
+def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict,
+             references: dict[float, dict]) -> dict:
     rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
     trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {}))
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
@@ -119,7 +124,19 @@ def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, opt
                       "of_optimum_pct": round(100 * red / optimum["reduction_pct"], 1)}
     say(f"seed {seed}: best measured {out['best']['of_optimum_pct']}% of the optimum's reduction, "
         f"last {out['last']['of_optimum_pct']}%, model CD error at its optimum {out['model_CD_error_pct_median']}%")
+    if a.offline:
+        optima = predict_optima(trainer.model, domain, a.offline, seed)
+        against_truth(optima, domain, plant.p.preset, V, RHO, references)
+        out["offline"] = {f"{o['CLt']:.2f}": round(o["truth"].get("CD_error_pct", float("nan")), 2) for o in optima}
+        say(f"seed {seed}: offline, % above the true optimum's CD: {out['offline']}")
     return out
+
+
+def offline_summary(per_seed: list[dict]) -> dict:
+    """Per CLt over the seeds: the median, min and max % above the true optimum's CD, and how many are within 1 %."""
+    rows = {clt: np.array([s["offline"][clt] for s in per_seed]) for clt in per_seed[0]["offline"]}
+    return {clt: {"median": round(float(np.median(v)), 2), "min": float(v.min()), "max": float(v.max()),
+                  "within_1pct": int(np.sum(v <= 1.0)), "seeds": len(v)} for clt, v in rows.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise-cd", type=float, help="sigma_CD instead of --average-s's")
     ap.add_argument("--paper-model", action="store_true",
                     help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
+    ap.add_argument("--offline", type=float, nargs="+", metavar="CLT",
+                    help="then predict the optimum at each CLT off-line and compare it with the plant's")
     a = ap.parse_args(argv)
     if not a.average_s > 0:
         ap.error("--average-s must be > 0")
@@ -148,10 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     say(f"the plant's optimum at CLt {a.clt}")
     ref = reference(plant, a.clt, domain.z_max, V, RHO)
     optimum = {"reduction_pct": ref["reduction_pct"], "CD": ref["CD_opt"], "CD_jig": ref["CD_jig"]}
-    per_seed = {str(s): run_seed(s, a, plant, domain, optimum) for s in a.seeds}
+    references = {a.clt: ref}
+    per_seed = {str(s): run_seed(s, a, plant, domain, optimum, references) for s in a.seeds}
     shares = [per_seed[str(s)]["best"]["of_optimum_pct"] for s in a.seeds]
     summary = {"best_of_optimum_pct_median": float(np.median(shares)), "min": min(shares), "max": max(shares),
                "target_pct": 85.0}
+    if a.offline:
+        summary["offline_CD_above_optimum_pct"] = offline_summary(list(per_seed.values()))
     result = {"config": {k: v for k, v in vars(a).items() if k != "json"}, "optimum": optimum,
               "summary": summary, "per_seed": per_seed, "wall_s": round(time.monotonic() - t0, 1)}
     print(json.dumps(result) if a.json else json.dumps(result, indent=1))

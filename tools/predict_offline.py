@@ -127,12 +127,19 @@ def write_run(path: Path, x: np.ndarray, y: np.ndarray, phases: list[str], domai
     (path / "baseline.json").write_text(json.dumps({"eps": eps, "points": points}) + "\n")
 
 
-def against_truth(optima: list[dict], domain: Domain, preset: str, V: float, rho: float) -> None:
-    """Add the plant's true optimum at each CLt and the true CD of each predicted shape to `optima`."""
+def against_truth(optima: list[dict], domain: Domain, preset: str, V: float, rho: float,
+                  references: dict[float, dict] | None = None) -> None:
+    """Add the plant's true optimum at each CLt and the true CD of each predicted shape to `optima`.
+
+    references: the true optima at this preset, V and rho already found, by CLt (optimum.reference's
+    dicts); those it finds are added, so that a caller comparing many predictions searches each CLt once."""
     plant = Plant(preset=preset)
+    references = {} if references is None else references
     for o in optima:
-        say(f"true optimum at CLt {o['CLt']:.2f} ({preset})")
-        ref = reference(plant, o["CLt"], domain.z_max, V, rho)
+        ref = references.get(o["CLt"])
+        if ref is None:
+            say(f"true optimum at CLt {o['CLt']:.2f} ({preset})")
+            ref = references[o["CLt"]] = reference(plant, o["CLt"], domain.z_max, V, rho)
         z = np.array(o["z"])
         o["truth"] = {"CD_opt": ref["CD_opt"], "alpha_opt": ref["alpha"], "u_opt": ref["u"], "CD_jig": ref["CD_jig"],
                       "reduction_opt_pct": ref["reduction_pct"]}
