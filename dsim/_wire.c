@@ -5,14 +5,16 @@
  * It returns None for anything but a C-contiguous numpy array of the spec's dtype and shape that obeys the
  * rules; Python then converts or refuses it with its message.
  *
- * apply(payload, sender, incarnation, plans, table, queues, queue_all, live) decodes a frame (README, "Wire format"),
+ * apply(payload, sender, incarnation, plans, table, queues, queue_all, live, names) decodes a frame (README, "Wire format"),
  * checks every entry against its plan (dsim/spec.py, Var.wire_plan) and stores the values in the table, as
  * Bus._apply does. It only ever takes the common case, all or nothing: a frame it cannot vouch for in full
  * (any msgpack form but the canonical one, a value a rule may refuse, an unknown variable, a stream gap, a
  * queue not made yet, another incarnation) is left untouched and it returns None, and the Python path,
  * which is the reference, handles the frame and says what was wrong. Otherwise it notes the frame in live
  * (RxStats.live: frames, latencies, changes, last header time, ring) as RxStats.note does and returns
- * whether the table changed.
+ * whether the table changed. names is the sender's list of entry names by position, which apply keeps: a
+ * sender's frames name the same variables in the same order, so an entry's name is mostly the str already
+ * there (its hash known, the table's and the plans' key itself: interned), not a new one to decode and hash.
  *
  * commit(values, plans, t_ns, incarnation, seqs, table, pending_state, pending_stream, histories) is
  * Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float, int or bool
@@ -172,8 +174,30 @@ typedef struct {
     PyObject *value; /* new reference, NULL for an entry the process does not read */
     PyObject *queue; /* borrowed, NULL unless queued */
     int64_t seq, t_ns;
-    int stream;
+    int64_t old_seq; /* the seq of the table's row of this incarnation before the frame, if known */
+    int stream, known;
 } Entry;
+
+/* the name of entry k as a new reference: names[k] if it is that name, else the name decoded, interned and
+ * put at names[k] (NULL with an exception: a name that is not UTF-8, or no memory) */
+static PyObject *entry_name(PyObject *names, Py_ssize_t k, const char *s, Py_ssize_t n) {
+    Py_ssize_t have = PyList_GET_SIZE(names);
+    if (k < have) {
+        PyObject *c = PyList_GET_ITEM(names, k);
+        Py_ssize_t cn;
+        const char *cs = PyUnicode_CheckExact(c) ? PyUnicode_AsUTF8AndSize(c, &cn) : NULL;
+        if (cs != NULL && cn == n && memcmp(cs, s, (size_t)n) == 0) return Py_NewRef(c);
+        PyErr_Clear();
+    }
+    PyObject *name = PyUnicode_DecodeUTF8(s, n, "strict");
+    if (name == NULL) return NULL;
+    PyUnicode_InternInPlace(&name);
+    if (k < have ? PyList_SetItem(names, k, Py_NewRef(name)) : k == have ? PyList_Append(names, name) : 0) {
+        Py_DECREF(name);
+        return NULL;
+    }
+    return name;
+}
 
 static int64_t mono_ns(void) {
     struct timespec ts;
@@ -331,9 +355,9 @@ static int take_args(const char *fn, PyObject *const *args, Py_ssize_t nargs, co
 
 static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    PyObject *payload, *sender, *inc_arg, *plans, *table, *queues, *queue_all_arg, *live;
-    if (!take_args("apply", args, nargs, "buidddoo", &payload, &sender, &inc_arg, &plans, &table, &queues,
-                   &queue_all_arg, &live))
+    PyObject *payload, *sender, *inc_arg, *plans, *table, *queues, *queue_all_arg, *live, *names;
+    if (!take_args("apply", args, nargs, "buidddool", &payload, &sender, &inc_arg, &plans, &table, &queues,
+                   &queue_all_arg, &live, &names))
         return NULL;
     if (!PyArray_Check(live) || PyArray_TYPE((PyArrayObject *)live) != NPY_INT64 || PyArray_NDIM((PyArrayObject *)live) != 1
         || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)live) || !PyArray_ISWRITEABLE((PyArrayObject *)live)
@@ -366,11 +390,12 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     for (; got < ne; got++) {
         Entry *e = &entries[got];
         e->name = e->value = e->queue = NULL;
-        e->stream = 0;
+        e->stream = e->known = 0;
+        e->old_seq = 0;
         Py_ssize_t four;
         if (!rd_array(&r, &four) || four != 4 || !rd_str(&r, &s, &sn)) goto done;
-        e->name = PyUnicode_DecodeUTF8(s, sn, "strict");
-        if (e->name == NULL) { PyErr_Clear(); goto done; }
+        e->name = entry_name(names, got, s, sn);
+        if (e->name == NULL) { PyErr_Clear(); goto done; }  /* not UTF-8: Python says so */
         if (!rd_int(&r, &e->seq) || !rd_int(&r, &e->t_ns)) goto done;
         PyObject *plan = PyDict_GetItemWithError(plans, e->name);
         if (plan == NULL) { PyErr_Clear(); goto done; }  /* unknown: Python says so */
@@ -388,9 +413,10 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
             goto done;
         }
         {  /* a row whose seq is past int64 (the Python path stored it): Python compares with it */
-            int64_t unused;
             PyObject *old = PyDict_GetItemWithError(table, e->name);
-            if ((old == NULL && PyErr_Occurred()) || row_seq(old, incarnation, &unused) < 0) { PyErr_Clear(); goto done; }
+            if (old == NULL && PyErr_Occurred()) { PyErr_Clear(); goto done; }
+            e->known = row_seq(old, incarnation, &e->old_seq);
+            if (e->known < 0) goto done;
         }
         e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
         if (e->stream || queue_all) {
@@ -401,15 +427,13 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
             int64_t prev = 0;
             int known = 0;
             for (Py_ssize_t k = got - 1; k >= 0 && !known; k--)
-                if (entries[k].stream && PyUnicode_Compare(entries[k].name, e->name) == 0) {
+                if (entries[k].stream && (entries[k].name == e->name || PyUnicode_Compare(entries[k].name, e->name) == 0)) {
                     prev = entries[k].seq;
                     known = 1;
                 }
-            if (!known) {
-                PyObject *old = PyDict_GetItemWithError(table, e->name);
-                if (old == NULL && PyErr_Occurred()) { PyErr_Clear(); goto done; }
-                known = row_seq(old, incarnation, &prev);
-                if (known < 0) goto done;
+            if (!known) {  /* the table's, as it was before this frame */
+                known = e->known;
+                prev = e->old_seq;
             }
             if (known && e->seq > prev + 1) goto done;
         }
@@ -417,7 +441,8 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     if (r.p != r.end) goto done; /* trailing bytes: msgpack refuses the frame */
 
     /* pass 2: store, oldest first, as Bus._apply */
-    inc_obj = PyLong_FromLongLong(incarnation);
+    /* the caller's int, unless it is a subclass of int: a row's incarnation is an exact int */
+    inc_obj = PyLong_CheckExact(inc_arg) ? Py_NewRef(inc_arg) : PyLong_FromLongLong(incarnation);
     if (inc_obj == NULL) { result = NULL; goto done; }
     mono = PyLong_FromLongLong(mono_ns());
     if (mono == NULL) { result = NULL; goto done; }
@@ -818,7 +843,7 @@ static PyObject *init(PyObject *self, PyObject *ext) {
 
 static PyMethodDef methods[] = {
     {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all,"
-     " live) -> changed, or None for the Python path"},
+     " live, names) -> changed, or None for the Python path"},
     {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
     {"commit", (PyCFunction)(void (*)(void))commit, METH_FASTCALL, "commit(values, plans, t_ns, incarnation, seqs, table, pending_state,"
      " pending_stream, histories) -> seqs, or None for the Python path"},

@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -72,6 +73,7 @@ class Peer:
     specs: dict[str, Var] = field(default_factory=dict)
     streams: frozenset[str] = frozenset()  # its stream variables that this process reads
     plans: dict[str, tuple | None] | None = None  # for dsim._wire.apply: name -> Var.wire_plan, None if not read here
+    names: list[str] = field(default_factory=list)  # for dsim._wire.apply: its frames' entry names by position
     meta: dict[str, Any] = field(default_factory=dict)
     subscribed: bool = False
     syncing: bool = False  # snapshot in flight: hold live frames so that everything applies in order
@@ -544,7 +546,7 @@ class Bus:
                 peer = self._peers.get(sender)
                 if peer is not None and peer.plans is not None and not peer.syncing:
                     changed = codec.native.apply(payload, sender, peer.incarnation, peer.plans, self._table,
-                                                 self._queues, self._queue_all, self.rx.live)
+                                                 self._queues, self._queue_all, self.rx.live, peer.names)
                     if changed is not None:
                         if changed and self._waiting:
                             self._changed.notify_all()
@@ -768,6 +770,7 @@ class Bus:
         """dsim._wire.apply's plans for a peer's variables: those read here with a fast path, None for those not read."""
         plans: dict[str, tuple | None] = {}
         for name, spec in specs.items():
+            name = sys.intern(name)  # the names dsim._wire.apply looks up with are interned: one object each
             if not self._wants(name):
                 plans[name] = None
             elif (plan := spec.wire_plan) is not None:

@@ -74,7 +74,8 @@ def python_path(b: Bus, peer: Peer, payload: bytes) -> None:
 
 def c_path(b: Bus, peer: Peer, payload: bytes):
     with b._lock:
-        return rx.apply(payload, "p", peer.incarnation, peer.plans, b._table, b._queues, b._queue_all, b.rx.live)
+        return rx.apply(payload, "p", peer.incarnation, peer.plans, b._table, b._queues, b._queue_all, b.rx.live,
+                        peer.names)
 
 
 def same_value(a, b) -> bool:
@@ -141,6 +142,26 @@ def test_the_usual_frames_take_the_fast_path_and_store_what_python_stores():
     taken = compare(frames)
     assert all(t is not None for t in taken[1:]), "the stream's queue is made by Python, then C takes over"
     assert taken[1] is True
+
+
+def test_apply_keeps_a_senders_entry_names_by_position_and_reuses_them():
+    b, peer = make_bus()
+    a, x = SPECS[0], SPECS[6]
+
+    def entries(specs: list[Var], k: int) -> list:
+        return [(s.name, k, 5, s.encode(value(s, k))[1]) for s in specs]
+
+    assert c_path(b, peer, frame(entries([a, x], 1), seq=1)) is True
+    assert peer.names == ["p.a", "p.x"]
+    assert next(k for k in b._table if k == "p.a") is peer.names[0], "the table's key is the kept name itself"
+    kept = peer.names[1]
+    assert c_path(b, peer, frame(entries([x, a], 2), seq=2)) is True  # another order: each position renamed
+    assert peer.names == ["p.x", "p.a"] and peer.names[0] is kept
+    peer.names[0] = 42  # whatever the list holds, the frame's own names decide
+    assert c_path(b, peer, frame(entries([x], 3), seq=3)) is True and peer.names == ["p.x", "p.a"]
+    assert b._table["p.x"][0] == value(x, 3) and b._table["p.x"][2] == 3 and b._table["p.a"][2] == 2
+    raw = msgpack.packb([1, "p", INC, 4, 9, 0, [[b"\xff", 4, 5, 1.0]]], use_bin_type=False)
+    assert c_path(b, peer, raw) is None, "a name that is not UTF-8 is the Python path's to refuse"
 
 
 def test_the_table_keeps_arrays_of_the_spec_read_only_and_reshaped():
@@ -435,8 +456,9 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
 
 @pytest.mark.parametrize("call", [
     lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
-    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64)),
-    lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5)),
+    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
+    lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5), []),
+    lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), ()),
 ])
 def test_wrong_arguments_are_a_type_error_that_names_them(call):
     with pytest.raises(TypeError, match=r"\(\) (argument \d must be|takes \d+ arguments)"):
