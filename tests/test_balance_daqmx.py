@@ -106,7 +106,14 @@ def test_read_errors_an_overrun_and_silence_are_named(daq):
         with pytest.raises(BalanceError, match=r"no DAQ sample from Dev1/ai0:5 .* for 1\.\d\d s \(timeout 1 s\)"):
             wait_for(lambda: len(dev.samples(5)) < 0, 5, what="the timeout")
         daq.silent = False
-        collect(dev, 1)
+
+        def answers() -> bool:
+            try:
+                return len(dev.samples(5)) > 0
+            except BalanceError:  # still silent: the restarted clock has not acquired its first sample yet
+                return False
+
+        wait_for(answers, 10, interval=0.005, what="samples once the clock runs again")
     finally:
         dev.close()
 
