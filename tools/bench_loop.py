@@ -2,6 +2,7 @@
 """Algorithm 1 off-line against the plant: how close the online optimisation gets, setting by setting.
 
     python tools/bench_loop.py [--json] [--seeds 1 2 3] [--wandering 150] [--iterations 15] [--average-s 8]
+                               [--offline 0.35 0.5 0.65 0.8]
 
 No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical` preset, V 15 m/s, rho
 1.225) plus Gaussian scatter of the balance average stands for the measurement: by default the scatter
