@@ -192,7 +192,8 @@ static PyObject *entry_name(PyObject *names, Py_ssize_t k, const char *s, Py_ssi
     PyObject *name = PyUnicode_DecodeUTF8(s, n, "strict");
     if (name == NULL) return NULL;
     PyUnicode_InternInPlace(&name);
-    if (k < have ? PyList_SetItem(names, k, Py_NewRef(name)) : k == have ? PyList_Append(names, name) : 0) {
+    /* k <= have: apply names its entries in order and stops at the first it cannot name */
+    if (k < have ? PyList_SetItem(names, k, Py_NewRef(name)) : PyList_Append(names, name)) {
         Py_DECREF(name);
         return NULL;
     }
