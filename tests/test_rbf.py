@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from processes.optimiser.domain import Domain
-from processes.trainer.rbf import GROUPS, OnboardModel, lift_features, trend_features
+from processes.trainer.rbf import (
+    GROUPS,
+    OnboardModel,
+    drag_features,
+    drag_groups,
+    evidence_ridge,
+    lift_features,
+    trend_features,
+)
 
 
 def perturbed(sizes=(3, 4), dim=3, seed=1, trend=False) -> OnboardModel:
@@ -200,22 +208,84 @@ def test_the_model_blob_round_trips_with_its_count_and_domain():
     np.testing.assert_array_equal(blob.model.predict(x), model.predict(x))
 
 
-def test_the_trend_is_a_ridge_fit_that_the_networks_learn_on_top_of():
-    """polar() is a polynomial inside trend_features' span: the trend alone fits it, the networks learn ~0."""
+def test_the_trend_is_a_polynomial_fit_that_the_networks_learn_on_top_of():
+    """polar() is a polynomial inside the trend's span: the trend alone fits it, the networks learn ~0."""
     rng = np.random.default_rng(9)
-    x, xq = rng.uniform(-1, 1, (60, 6)), rng.uniform(-1, 1, (200, 6))
+    x, xq = rng.uniform(-1, 1, (120, 6)), rng.uniform(-1, 1, (200, 6))
     model = OnboardModel((12, 18), seed=3, trend=True)
     model.train(x, polar(x))
-    assert model.trend.shape == (trend_features(x[:1]).shape[1], 2) and np.all(model.y_mean == 0.0)
-    np.testing.assert_allclose(model.predict(xq), polar(xq), atol=2e-4)
     F = trend_features(x)
-    lift = np.linalg.lstsq(F, polar(x)[:, 0], rcond=None)[0]  # the ridge is barely felt
-    np.testing.assert_allclose(model.trend[:, 0], lift, atol=1e-3)
+    assert model.trend.shape == (drag_features(F[:1], F[:1, 0]).shape[1], 2) and np.all(model.y_mean == 0.0)
+    np.testing.assert_allclose(model.predict(xq), polar(xq), atol=2e-4)
+    lift = np.linalg.lstsq(F, polar(x)[:, 0], rcond=None)[0]  # the lift's ridge is barely felt
+    np.testing.assert_allclose(model.trend[:F.shape[1], 0], lift, atol=1e-3)
+    assert np.all(model.trend[F.shape[1]:, 0] == 0.0)  # the lift's trend has trend_features' terms only
     # CD's trend is a polynomial in (CL, u): its first input is the CL trend (over twice CL's scale)
-    G = lift_features(F, F @ lift / (2.0 * model.y_scale[0]))
-    np.testing.assert_allclose(model.trend[:, 1], np.linalg.lstsq(G, polar(x)[:, 1], rcond=None)[0], atol=1e-3)
+    G = drag_features(F, F @ lift / (2.0 * model.y_scale[0]))
+    np.testing.assert_allclose(G @ model.trend[:, 1], polar(x)[:, 1], atol=2e-5)
     for m in range(2):  # each output alone keeps its own trend column
         np.testing.assert_allclose(model.network(m).predict(xq)[:, 0], model.predict(xq)[:, m], rtol=1e-12)
+
+
+def test_drag_features_add_the_high_powers_and_the_lift_times_the_shape_products():
+    rng = np.random.default_rng(13)
+    x, lift = rng.uniform(-1, 1, (7, 6)), rng.uniform(0, 1, 7)
+    F = trend_features(x)
+    G = drag_features(F, lift)
+    i, j = np.triu_indices(5)
+    uu = x[:, 1:][:, i] * x[:, 1:][:, j]
+    expected = np.column_stack([lift_features(F, lift), lift[:, None] ** [5, 6, 7], lift[:, None] * uu])
+    np.testing.assert_allclose(G, expected, rtol=1e-14)
+    assert len(drag_groups(5)) == G.shape[1] and drag_groups(5)[0] == -1 and np.all(drag_groups(5)[1:] >= 0)
+
+
+def log_evidence(Z: np.ndarray, y: np.ndarray, groups: np.ndarray, log_lam: np.ndarray, log_beta: float) -> float:
+    """ln p(y | precisions) of Bayesian linear regression (Bishop eq. 3.86), one prior precision per group,
+    none (a flat prior) on the columns of group -1."""
+    lam, beta = np.exp(log_lam), np.exp(log_beta)
+    prior = np.where(groups < 0, 0.0, lam[np.maximum(groups, 0)])
+    A = beta * Z.T @ Z + np.diag(prior)
+    m = beta * np.linalg.solve(A, Z.T @ y)
+    E = 0.5 * beta * np.sum((y - Z @ m) ** 2) + 0.5 * np.sum(prior * m * m)
+    return (0.5 * np.sum(np.log(prior[groups >= 0])) + 0.5 * len(y) * log_beta - E
+            - 0.5 * np.linalg.slogdet(A)[1] - 0.5 * len(y) * np.log(2 * np.pi))
+
+
+def test_evidence_ridge_is_the_posterior_mean_at_the_evidence_maximum():
+    """Against a direct maximisation of the log evidence over the precisions and the noise (scipy)."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(14)
+    n = 80
+    X = rng.normal(size=(n, 5))
+    Z = np.column_stack([np.ones(n), (X - X.mean(0)) / X.std(0)])  # already standardised: evidence_ridge's own
+    groups = np.array([-1, 0, 0, 1, 1, 1])
+    y = Z @ np.array([0.7, 1.0, -0.5, 0.2, -0.1, 0.05]) + rng.normal(0.0, 0.3, n)
+    b = evidence_ridge(Z, y, groups)
+    best = minimize(lambda p: -log_evidence(Z, y, groups, p[:2], p[2]), np.zeros(3), method="Nelder-Mead",
+                    options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 20000})
+    lam, beta = np.exp(best.x[:2]), np.exp(best.x[2])
+    prior = np.where(groups < 0, 0.0, lam[np.maximum(groups, 0)])
+    m = beta * np.linalg.solve(beta * Z.T @ Z + np.diag(prior), Z.T @ y)
+    np.testing.assert_allclose(b, m, rtol=1e-4, atol=1e-6)
+
+
+def test_evidence_ridge_shrinks_the_group_the_data_do_not_need():
+    """Terms that only fit the scatter get shrunk towards 0, where least squares fits them: off the samples,
+    the fit is nearer the truth than least squares'; with no scatter it is least squares."""
+    rng = np.random.default_rng(15)
+    n = 60
+    X, Xq = rng.uniform(-1, 1, (n, 12)), rng.uniform(-1, 1, (500, 12))
+    groups = np.repeat([-1, 0, 1], [1, 2, 10])
+    with_one = lambda a: np.column_stack([np.ones(len(a)), a])  # noqa: E731
+    truth = lambda a: 0.5 + a[:, 0] - 2.0 * a[:, 1]  # noqa: E731 - the second group's 10 terms are not in it
+    y = truth(X) + rng.normal(0.0, 0.5, n)
+    b = evidence_ridge(with_one(X), y, groups)
+    ls = np.linalg.lstsq(with_one(X), y, rcond=None)[0]
+    assert np.max(np.abs(b[3:])) < 0.2 * np.max(np.abs(ls[3:]))
+    err = lambda c: np.sqrt(np.mean((with_one(Xq) @ c - truth(Xq)) ** 2))  # noqa: E731
+    assert err(b) < 0.8 * err(ls)
+    np.testing.assert_allclose(evidence_ridge(with_one(X), truth(X), groups)[:3], [0.5, 1.0, -2.0], atol=1e-6)
 
 
 def test_lift_features_are_the_trend_features_of_the_points_with_the_lift_as_first_input():

@@ -42,7 +42,13 @@ sys.path.insert(0, str(ROOT))
 from processes.balance import PROCESS as Balance  # noqa: E402
 from processes.balance.noise import average_std  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
-from processes.optimiser.offline import PAPER_MODEL, Trainer, physical_predict, predict_optima  # noqa: E402
+from processes.optimiser.offline import (  # noqa: E402
+    PAPER_MODEL,
+    WIDTH,
+    Trainer,
+    physical_predict,
+    predict_optima,
+)
 from processes.optimiser.reduction import AREA_M2  # noqa: E402
 from processes.optimiser.report import best_index  # noqa: E402
 from processes.optimiser.search import search  # noqa: E402
@@ -94,7 +100,7 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
 def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict,
              references: dict[float, dict]) -> dict:
     rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
-    trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {}))
+    trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {"width": a.width}))
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
     for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
         m = rig.measure(x)
@@ -154,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise-cd", type=float, help="sigma_CD instead of --average-s's")
     ap.add_argument("--paper-model", action="store_true",
                     help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
+    ap.add_argument("--width", type=float, default=WIDTH,
+                    help=f"the networks' initial radii in neuron spacings (default {WIDTH}; rbf.py)")
     ap.add_argument("--offline", type=float, nargs="+", metavar="CLT",
                     help="then predict the optimum at each CLT off-line and compare it with the plant's")
     a = ap.parse_args(argv)

@@ -21,6 +21,7 @@ from .domain import Domain
 from .search import Predict, search
 
 MIN_SAMPLES = 10  # the first training waits for this many samples
+WIDTH = 4.0  # the networks' initial radii, in neuron spacings (rbf.py: trend)
 CAPACITY = 1000  # replay buffer size: more than an experiment measures (the paper never filled it)
 PAPER_MODEL = {"trend": False, "width": 1.0}  # Trainer options for the paper's networks alone (rbf.py: trend)
 
@@ -35,7 +36,7 @@ class Trainer:
 
     def __init__(self, domain: Domain, sizes: Sequence[int] = (500, 940), seed: int = 0,
                  validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
-                 capacity: int = CAPACITY, trend: bool = True, width: float = 2.0) -> None:
+                 capacity: int = CAPACITY, trend: bool = True, width: float = WIDTH) -> None:
         if not 0.0 <= validation_fraction < 1.0:
             raise ValueError(f"validation_fraction {validation_fraction} must be in [0, 1): something must train")
         if min_samples < 1:
@@ -66,7 +67,7 @@ class Trainer:
 
 def replay_training(samples: tuple[np.ndarray, np.ndarray], domain: Domain, sizes: Sequence[int] = (500, 940),
                     seed: int = 0, validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
-                    trend: bool = True, width: float = 2.0) -> tuple[OnboardModel, ReplayBuffer, list[dict]]:
+                    trend: bool = True, width: float = WIDTH) -> tuple[OnboardModel, ReplayBuffer, list[dict]]:
     """Feed samples (x physical (n, dim), y (n, 2)) one by one through a `Trainer`, in order.
 
     Returns the trained model, its buffer and the history: `Trainer.add`'s figures of every iteration."""

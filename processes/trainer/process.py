@@ -24,6 +24,7 @@ import numpy as np
 
 from dsim import Process, Var, journal
 from processes.optimiser.domain import Domain
+from processes.optimiser.offline import WIDTH
 from processes.optimiser.offline import Trainer as Core
 
 from .blob import pack_model
@@ -41,7 +42,7 @@ class Trainer(Process):
         "seed": 0,
         # a polynomial trend the networks learn on top of (rbf.py; false: the paper's networks alone)
         "trend": True,
-        "width": 2.0,  # the networks' initial radii, in neuron spacings
+        "width": WIDTH,  # the networks' initial radii, in neuron spacings
         "alpha_range": list(Domain.alpha),  # the domain the networks normalise over: as the optimiser's
         "u_range": list(Domain.u),
     }

@@ -22,8 +22,14 @@ neurons, CD: 940, paper §VI-B). Choices:
   plant points the best polynomial in (alpha, u) misses CD by 0.00096 RMS where CL is 0.5…0.8, as
   much as the balance's scatter at 8 s; in (CL, u) by 0.00034. The networks alone are 4–8%
   optimistic in CD at the optimum they predict, more than the whole morphing benefit, so CMA-ES finds
-  the holes between ~170 samples in six dimensions (tools/bench_loop.py). Width 2 then keeps the
-  networks from learning the balance's scatter as bumps.
+  the holes between ~170 samples in six dimensions (tools/bench_loop.py). CD's polynomial
+  (`drag_features`) also has CL⁵…CL⁷ (the polar's bend towards stall) and CL u_i u_j (the best camber
+  changes with the lift: a section polar's cl δ² term): 53 coefficients from ~140 noisy samples, so it
+  is fitted by `evidence_ridge`, one ridge per group of terms, each set by the data. On bench_loop's
+  samples of 12 seeds (trend alone, the 75 % training fold) this took offline prediction at CLt 0.50
+  from 2.4 % to 0.5 % above the true optimum's CD (medians). The networks then start 4 neuron
+  spacings wide (offline.WIDTH): narrower ones learn the balance's scatter as bumps, which CMA-ES
+  finds (at CLt 0.50, 6 of 12 seeds within 1 % at width 2, 10 of 12 at width 4).
 - Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
   so prediction and training take one fused pass: one matrix product for all squared distances,
   one exp, one product with the block weight matrix (n_neurons, n_out).
@@ -43,7 +49,10 @@ from math import isqrt
 import numpy as np
 
 GROUPS = ("centres", "log_sigma", "weights", "bias")  # the parameter groups, in the flat vector's order
-RIDGE = 1e-6  # the trend's ridge, per sample, on features of order 1 in the cube
+RIDGE = 1e-6  # the lift trend's ridge, per sample, on features of order 1 in the cube
+EVIDENCE_ITERATIONS = 100  # at most, of evidence_ridge's fixed point
+LAMBDA_MIN, LAMBDA_MAX = 1e-12, 1e12  # evidence_ridge's prior precisions are kept within these
+SETTLED = 1e-6  # evidence_ridge stops when no coefficient moves by more than this times the largest
 
 
 def trend_features(x: np.ndarray) -> np.ndarray:
@@ -70,6 +79,64 @@ def lift_features(F: np.ndarray, lift: np.ndarray) -> np.ndarray:
     return G
 
 
+def drag_features(F: np.ndarray, lift: np.ndarray) -> np.ndarray:
+    """(n, 5 + 3 q + q (q + 1) + 3) features of CD's trend, from trend_features F of the points and their
+    `lift` (n,): lift_features, then lift⁵ … lift⁷ and lift u_i u_j."""
+    G = lift_features(F, lift)
+    q = (isqrt(9 + 8 * F.shape[1]) - 7) // 2
+    lift = lift[:, None]
+    return np.hstack([G, lift ** _HIGH_POWERS, lift * G[:, 5 + 3 * q:]])
+
+
+_HIGH_POWERS = np.arange(5, 8)
+
+
+@cache
+def drag_groups(q: int) -> np.ndarray:
+    """The group of each drag_features column, for evidence_ridge: -1 (the constant, not shrunk), then
+    lift¹…⁴, u, lift u, lift² u, u_i u_j, lift⁵…⁷, lift u_i u_j."""
+    sizes = (1, 4, q, q, q, q * (q + 1) // 2, len(_HIGH_POWERS), q * (q + 1) // 2)
+    return np.repeat(np.arange(-1, len(sizes) - 1), sizes)
+
+
+def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """Least squares y ≈ F b with a zero-mean Gaussian prior on b, one precision per group of columns
+    (`groups[k]`; -1: no prior), the precisions and the noise chosen to maximise the evidence (MacKay's
+    fixed point; Bishop, Pattern Recognition and Machine Learning, §3.5.2). Columns are standardised
+    first, so a precision weighs terms of one group alike. F (n, p), y (n,) or (n, k): b (p,) or (p, k)."""
+    if y.ndim == 2:
+        return np.column_stack([evidence_ridge(F, y[:, k], groups) for k in range(y.shape[1])])
+    free = groups < 0
+    mu = np.where(free, 0.0, F.mean(axis=0))
+    sd = F.std(axis=0)
+    sd = np.where(free | (sd == 0), 1.0, sd)
+    Z = (F - mu) / sd
+    ZZ, Zy = Z.T @ Z, Z.T @ y
+    shrunk = np.flatnonzero(~free)
+    g = groups[shrunk]
+    lam = np.ones(g.max() + 1)  # prior precisions on standardised coefficients
+    beta = 1.0 / max(float(np.var(y)), 1e-300)  # noise precision: start at the data's variance
+    b = np.zeros(len(ZZ))
+    for _ in range(EVIDENCE_ITERATIONS):
+        A = beta * ZZ
+        A[shrunk, shrunk] += lam[g]
+        S = np.linalg.inv(A)
+        b, previous = beta * S @ Zy, b
+        gamma = np.ones(len(ZZ))
+        gamma[shrunk] -= lam[g] * S[shrunk, shrunk]  # how well the data fix each coefficient (its diagonal)
+        new = np.bincount(g, gamma[shrunk]) / np.maximum(np.bincount(g, b[shrunk] ** 2), 1e-300)
+        lam = np.clip(new, LAMBDA_MIN, LAMBDA_MAX)
+        r = y - Z @ b
+        beta = max(len(y) - float(gamma.sum()), 1.0) / max(float(r @ r), 1e-300)
+        # settled when the fit no longer moves (the precision of a group the data do not want keeps growing,
+        # but its terms are ~0 by then)
+        if np.max(np.abs(b - previous)) <= SETTLED * np.max(np.abs(b)):
+            break
+    out = b / sd  # back on F's columns: Z b = F (b / sd) - mu · (b / sd), the last term into the constant
+    out[np.flatnonzero(free)[0]] -= mu @ out
+    return out
+
+
 @cache
 def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) with i <= j < n: computing them costs as much as the rest of trend_features."""
@@ -85,8 +152,11 @@ class OnboardModel:
         if not self.sizes or min(self.sizes) < 1 or dim < 1 or lr <= 0 or eps <= 0 or not width > 0:
             raise ValueError(f"bad model: sizes {sizes}, dim {dim}, lr {lr}, eps {eps}, width {width}")
         self.dim, self.lr, self.eps, self.seed = dim, float(lr), float(eps), int(seed)
-        # (n_features, n_out) coefficients of the polynomial trend, None without one
-        self.trend = np.zeros((trend_features(np.zeros((1, dim))).shape[1], self.n_out)) if trend else None
+        # (n_drag_features, n_out) coefficients of the polynomial trend, None without one: the lift's on
+        # trend_features (its first rows; the others stay 0), every other output's on drag_features
+        F = trend_features(np.zeros((1, dim)))
+        self._n_lift = F.shape[1]
+        self.trend = np.zeros((drag_features(F, F[:, 0]).shape[1], self.n_out)) if trend else None
         # the CL trend that a model of CD alone (`network(1)`) takes its lift from; None: its own first output
         self.lift_trend: np.ndarray | None = None
         self.calls = 0  # train calls so far: fixes the standardisation and seeds each call's shuffling
@@ -139,9 +209,9 @@ class OnboardModel:
         F = trend_features(x)
         on_x = self._on_x
         y = np.empty((len(F), self.n_out))
-        y[:, :on_x] = F @ self.trend[:, :on_x]
+        y[:, :on_x] = F @ self.trend[:self._n_lift, :on_x]
         if self.n_out > on_x:
-            y[:, on_x:] = lift_features(F, F @ self._lift_coef()) @ self.trend[:, on_x:]
+            y[:, on_x:] = drag_features(F, F @ self._lift_coef()) @ self.trend[:, on_x:]
         return y
 
     @property
@@ -152,7 +222,7 @@ class OnboardModel:
     def _lift_coef(self) -> np.ndarray:
         """Coefficients on trend_features of the lift input of the outputs after the first: the CL trend over
         twice CL's scale (so that its powers stay of order 1 and the ridge weighs on them as on the others)."""
-        return self.trend[:, 0] / (2.0 * self.y_scale[0]) if self.lift_trend is None else self.lift_trend
+        return self.trend[:self._n_lift, 0] / (2.0 * self.y_scale[0]) if self.lift_trend is None else self.lift_trend
 
     def rmse(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """(n_out,) root mean square error of the predictions at x against targets y (n, n_out)."""
@@ -173,14 +243,14 @@ class OnboardModel:
             self.y_scale = np.where(std > 0, std, 1.0)  # one sample (or constant targets): unit scale
         if self.trend is not None:
             F = trend_features(x)
-            # ridge: well-posed while there are fewer samples than features, and barely felt after
-            ridge = RIDGE * len(F) * np.eye(F.shape[1])
             on_x = self._on_x
             if on_x:
-                self.trend[:, :on_x] = np.linalg.solve(F.T @ F + ridge, F.T @ y[:, :on_x])
+                # ridge: well-posed while there are fewer samples than features, and barely felt after
+                ridge = RIDGE * len(F) * np.eye(F.shape[1])
+                self.trend[:self._n_lift, :on_x] = np.linalg.solve(F.T @ F + ridge, F.T @ y[:, :on_x])
             if self.n_out > on_x:
-                G = lift_features(F, F @ self._lift_coef())
-                self.trend[:, on_x:] = np.linalg.solve(G.T @ G + ridge, G.T @ y[:, on_x:])
+                G = drag_features(F, F @ self._lift_coef())
+                self.trend[:, on_x:] = evidence_ridge(G, y[:, on_x:], drag_groups(self.dim - 1))
         t = self._targets(x, y)
         rng = np.random.default_rng((self.seed, self.calls))
         for _ in range(epochs):
@@ -237,9 +307,9 @@ class OnboardModel:
                 raise ValueError(f"{key} has shape {np.shape(d[key])}, expected {dst.shape}")
             dst[...] = d[key]
         if "lift_trend" in d:
-            if model.trend is None or np.shape(d["lift_trend"]) != model.trend.shape[:1]:
+            if model.trend is None or np.shape(d["lift_trend"]) != (model._n_lift,):
                 raise ValueError(f"lift_trend has shape {np.shape(d['lift_trend'])}, expected a trend's "
-                                 f"{None if model.trend is None else model.trend.shape[:1]}")
+                                 f"{None if model.trend is None else (model._n_lift,)}")
             model.lift_trend = np.array(d["lift_trend"], float)
         model.calls = int(calls)
         return model
