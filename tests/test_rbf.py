@@ -286,6 +286,8 @@ def test_evidence_ridge_shrinks_the_group_the_data_do_not_need():
     err = lambda c: np.sqrt(np.mean((with_one(Xq) @ c - truth(Xq)) ** 2))  # noqa: E731
     assert err(b) < 0.8 * err(ls)
     np.testing.assert_allclose(evidence_ridge(with_one(X), truth(X), groups)[:3], [0.5, 1.0, -2.0], atol=1e-6)
+    constant = evidence_ridge(with_one(X), np.full(n, 0.03), groups)  # no scatter to infer a noise from
+    np.testing.assert_allclose(constant, np.r_[0.03, np.zeros(12)], rtol=1e-14, atol=0.0)
 
 
 def test_lift_features_are_the_trend_features_of_the_points_with_the_lift_as_first_input():

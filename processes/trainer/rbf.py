@@ -52,6 +52,7 @@ GROUPS = ("centres", "log_sigma", "weights", "bias")  # the parameter groups, in
 RIDGE = 1e-6  # the lift trend's ridge, per sample, on features of order 1 in the cube
 EVIDENCE_ITERATIONS = 100  # at most, of evidence_ridge's fixed point
 LAMBDA_MIN, LAMBDA_MAX = 1e-12, 1e12  # evidence_ridge's prior precisions are kept within these
+BETA_MAX = 1e12  # evidence_ridge's noise precision, times the targets' variance, at most
 SETTLED = 1e-6  # evidence_ridge stops when no coefficient moves by more than this times the largest
 
 
@@ -115,7 +116,12 @@ def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarr
     shrunk = np.flatnonzero(~free)
     g = groups[shrunk]
     lam = np.ones(g.max() + 1)  # prior precisions on standardised coefficients
-    beta = 1.0 / max(float(np.var(y)), 1e-300)  # noise precision: start at the data's variance
+    var = float(np.var(y))
+    if np.ptp(y) <= 1e-12 * np.max(np.abs(y)):  # constant targets (to rounding): the constant alone
+        out = np.zeros(F.shape[1])
+        out[np.flatnonzero(free)[0]] = np.mean(y)
+        return out
+    beta = 1.0 / var  # noise precision: start at the data's variance
     b = np.zeros(len(ZZ))
     for _ in range(EVIDENCE_ITERATIONS):
         A = beta * ZZ
@@ -127,7 +133,9 @@ def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarr
         new = np.bincount(g, gamma[shrunk]) / np.maximum(np.bincount(g, b[shrunk] ** 2), 1e-300)
         lam = np.clip(new, LAMBDA_MIN, LAMBDA_MAX)
         r = y - Z @ b
-        beta = max(len(y) - float(gamma.sum()), 1.0) / max(float(r @ r), 1e-300)
+        # kept below BETA_MAX / var: with more terms than samples the fit can go through every sample, and
+        # the noise it then infers would go to 0
+        beta = min(max(len(y) - float(gamma.sum()), 1.0) / max(float(r @ r), 1e-300), BETA_MAX / var)
         # settled when the fit no longer moves (the precision of a group the data do not want keeps growing,
         # but its terms are ~0 by then)
         if np.max(np.abs(b - previous)) <= SETTLED * np.max(np.abs(b)):
