@@ -38,11 +38,6 @@ PENDING_FRAMES = 2000  # frames held per peer while its spec is being fetched
 DISCOVERY_RETRY_S, DISCOVERY_RETRIES = 0.2, 50  # a meta query nobody answered yet is asked again, for ~10 s
 BURST = 2.0  # frames the sync engine may send back to back before the rate limit applies
 HEADROOM = 1.25  # the limit is 1.25 frames per sync period on average
-# zenoh's receiving runtime has two worker threads by default. One serves a process's links as well, and on a
-# busy machine it is one thread fewer to wake and to wait for a core and the GIL (README, "Benchmarks"). zenoh
-# reads this when the process opens its first session; a ZENOH_RUNTIME of the user's own is kept.
-ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
-os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 
 class Sample(NamedTuple):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,7 +14,7 @@ import zenoh
 
 from dsim import Var, VarError, codec, keys
 from dsim.bus import zenoh_config
-from tests.conftest import ROOT, free_port, peer, wait_for, write_hosts
+from tests.conftest import ROOT, peer, wait_for, write_hosts
 from tests.procs.allkinds import expected
 
 N = 300
@@ -242,15 +241,3 @@ def test_a_polling_observer_samples_snapshots_instead_of_frames(make_bus):
     w.end_step()
     wait_for(lambda: light.read("w.x").value == 2.0, 5, what="a later poll")
     assert light.read("w.s").seq == 50 and light.rx.frames == 0  # sampled, never subscribed to the frames
-
-
-@pytest.mark.parametrize("user", [None, "(rx: (worker_threads: 2))"])
-def test_zenoh_receives_on_one_thread_unless_the_user_says_otherwise(user):
-    """dsim.bus sets ZENOH_RUNTIME to one receiving worker thread (zenoh's default is two), keeping a user's own."""
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | ({"ZENOH_RUNTIME": user} if user else {})
-    out = subprocess.run([sys.executable, "-m", "tests.procs.zenoh_threads", str(free_port())], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=60, check=True)
-    seen = json.loads(out.stdout.strip().splitlines()[-1])
-    assert seen["received"]
-    rx = [name for name in seen["threads"] if name.startswith("rx-")]
-    assert rx == (["rx-0", "rx-1"] if user else ["rx-0"]), seen["threads"]

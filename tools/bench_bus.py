@@ -577,7 +577,7 @@ def machine() -> dict[str, Any]:
             "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "platform": platform.platform(),
             "python": platform.python_version(),
             "dsim_hot_paths": "C (dsim/_wire.c)" if codec.native is not None else "Python (DSIM_PURE_PYTHON or not built)",
-            "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),  # dsim.bus's default, for both phases, unless given
+            "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),  # zenoh's threads, if set (README: for both phases)
             **{pkg: importlib.metadata.version(pkg) for pkg in ("eclipse-zenoh", "numpy", "msgpack")}}
 
 
@@ -585,8 +585,8 @@ NOTES = [
     "All processes on 127.0.0.1: one zenoh router started by the bench; workers are zenoh peers connected to it "
     "(listen tcp/127.0.0.1:0, multicast scouting off). Every worker applies what Process.serve() does before "
     "running (1 ns timer slack, sys.setswitchinterval(1 ms)) and runs a dsim RateLoop (sleep only, no spin). "
-    "Every process, the baseline's too, runs zenoh with dsim.bus's ZENOH_RUNTIME (one receiving worker thread; "
-    "machine.zenoh_runtime): the comparison is of the same zenoh.",
+    "Every process, the baseline's too, inherits the bench's environment, ZENOH_RUNTIME included "
+    "(machine.zenoh_runtime): the comparison is of the same zenoh.",
     "Phases run one after another: ring baseline, ring dsim, ring baseline again; baseline figures pool both "
     "baseline runs (each is also given alone). Workers start together from a common wall-clock time, worker I "
     "offset by I/(N*rate) so that the ticks are spread over the period.",
