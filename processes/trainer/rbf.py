@@ -70,7 +70,7 @@ _POWERS = np.arange(5)
 def lift_features(F: np.ndarray, lift: np.ndarray) -> np.ndarray:
     """trend_features of the same points with their first input replaced by `lift` (n,), from their
     trend_features F: only the columns of the first input's powers and products change."""
-    q = (isqrt(9 + 8 * F.shape[1]) - 7) // 2  # the inputs but the first: F has 5 + 3 q + q (q + 1) / 2 columns
+    q = _shape_inputs(F)
     G = F.copy()
     lift = lift[:, None]
     u = F[:, 5:5 + q]
@@ -84,9 +84,13 @@ def drag_features(F: np.ndarray, lift: np.ndarray) -> np.ndarray:
     """(n, 5 + 3 q + q (q + 1) + 3) features of CD's trend, from trend_features F of the points and their
     `lift` (n,): lift_features, then lift⁵ … lift⁷ and lift u_i u_j."""
     G = lift_features(F, lift)
-    q = (isqrt(9 + 8 * F.shape[1]) - 7) // 2
     lift = lift[:, None]
-    return np.hstack([G, lift ** _HIGH_POWERS, lift * G[:, 5 + 3 * q:]])
+    return np.hstack([G, lift ** _HIGH_POWERS, lift * G[:, 5 + 3 * _shape_inputs(F):]])
+
+
+def _shape_inputs(F: np.ndarray) -> int:
+    """q, the inputs but the first, of trend_features F: it has 5 + 3 q + q (q + 1) / 2 columns."""
+    return (isqrt(9 + 8 * F.shape[1]) - 7) // 2
 
 
 _HIGH_POWERS = np.arange(5, 8)
@@ -102,12 +106,17 @@ def drag_groups(q: int) -> np.ndarray:
 
 def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarray:
     """Least squares y ≈ F b with a zero-mean Gaussian prior on b, one precision per group of columns
-    (`groups[k]`; -1: no prior), the precisions and the noise chosen to maximise the evidence (MacKay's
+    (`groups[k]`; -1: the one column of ones, with no prior), the precisions and the noise chosen to maximise the evidence (MacKay's
     fixed point; Bishop, Pattern Recognition and Machine Learning, §3.5.2). Columns are standardised
     first, so a precision weighs terms of one group alike. F (n, p), y (n,) or (n, k): b (p,) or (p, k)."""
     if y.ndim == 2:
         return np.column_stack([evidence_ridge(F, y[:, k], groups) for k in range(y.shape[1])])
     free = groups < 0
+    one = np.flatnonzero(free)[0]
+    if np.ptp(y) <= 1e-12 * np.max(np.abs(y)):  # constant targets (to rounding): the constant alone
+        out = np.zeros(F.shape[1])
+        out[one] = np.mean(y)
+        return out
     mu = np.where(free, 0.0, F.mean(axis=0))
     sd = F.std(axis=0)
     sd = np.where(free | (sd == 0), 1.0, sd)
@@ -117,10 +126,6 @@ def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarr
     g = groups[shrunk]
     lam = np.ones(g.max() + 1)  # prior precisions on standardised coefficients
     var = float(np.var(y))
-    if np.ptp(y) <= 1e-12 * np.max(np.abs(y)):  # constant targets (to rounding): the constant alone
-        out = np.zeros(F.shape[1])
-        out[np.flatnonzero(free)[0]] = np.mean(y)
-        return out
     beta = 1.0 / var  # noise precision: start at the data's variance
     b = np.zeros(len(ZZ))
     for _ in range(EVIDENCE_ITERATIONS):
@@ -141,7 +146,7 @@ def evidence_ridge(F: np.ndarray, y: np.ndarray, groups: np.ndarray) -> np.ndarr
         if np.max(np.abs(b - previous)) <= SETTLED * np.max(np.abs(b)):
             break
     out = b / sd  # back on F's columns: Z b = F (b / sd) - mu · (b / sd), the last term into the constant
-    out[np.flatnonzero(free)[0]] -= mu @ out
+    out[one] -= mu @ out
     return out
 
 
