@@ -18,7 +18,8 @@ does (processes/optimiser/offline.py: one iteration per sample). Measured, media
   CD differences of the default search to that best (median, max over seeds), and of the paper's penalty
   variant (constraint="penalty") for comparison.
 --write-run DIR writes the same samples as an optimiser run directory (tools/predict_offline.py reads it).
-Prints one JSON object (indented without --json): figures, targets, pass flags, wall time; progress on stderr.
+Prints one JSON object (indented without --json): figures, targets, pass flags, wall time, and which exp the
+networks ran (`exp`: processes/trainer/kernels.py's SIMD); progress on stderr.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from processes.optimiser.domain import Domain  # noqa: E402
 from processes.optimiser.offline import physical_predict, replay_training  # noqa: E402
 from processes.optimiser.search import Predict, SearchResult, _polish, _Scorer, search  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
+from processes.trainer import kernels  # noqa: E402
 from processes.trainer.rbf import OnboardModel  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.plant import Plant  # noqa: E402
@@ -183,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
               "search_converged": searches["all"]["stop"] == {"tol": len(pooled)},
               "train_median": train["median"] <= TARGETS["train_median_s"],
               "predict_median": predict_ms["median"] <= TARGETS["predict_median_ms"]}
-    report = {"seed": args.seed, "repeats": args.repeats, "data": data, "search": searches, "train_s": train,
+    report = {"seed": args.seed, "repeats": args.repeats, "exp": kernels.SIMD, "data": data, "search": searches, "train_s": train,
               "predict_ms": predict_ms, "quality": quality, "targets": TARGETS, "paper": PAPER,
               "pass": passed, "all_pass": all(passed.values()), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))

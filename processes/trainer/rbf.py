@@ -32,7 +32,8 @@ neurons, CD: 940, paper §VI-B). Choices:
   finds (at CLt 0.50, 6 of 12 seeds within 1 % at width 2, 10 of 12 at width 4).
 - Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
   so prediction and training take one fused pass: one matrix product for all squared distances,
-  one exp, one product with the block weight matrix (n_neurons, n_out).
+  one exp, one product with the block weight matrix (n_neurons, n_out). A prediction does all three
+  per point in C, without the (n, n_neurons) intermediate (kernels.gauss_sum).
 - Adagrad's accumulator G is kept across `train` calls, so the effective lr diminishes over the
   experiment as in the paper. Each call shuffles with a Generator seeded by (seed, call index): the
   whole state is arrays plus two integers, which `to_arrays` / `from_arrays` round-trip exactly.
@@ -47,6 +48,8 @@ from itertools import pairwise
 from math import isqrt
 
 import numpy as np
+
+from . import kernels
 
 GROUPS = ("centres", "log_sigma", "weights", "bias")  # the parameter groups, in the flat vector's order
 RIDGE = 1e-6  # the lift trend's ridge, per sample, on features of order 1 in the cube
@@ -208,11 +211,9 @@ class OnboardModel:
         x = np.asarray(x, float)
         if x.ndim == 0 or x.shape[-1] != self.dim:
             raise ValueError(f"x must have shape (..., {self.dim}), got {x.shape}")
-        coef, w_out, b_out = self._evaluator()
+        coef, wt, b_out = self._evaluator()
         flat = x.reshape(-1, self.dim)
-        phi = self._exponent(flat, coef)
-        np.exp(phi, out=phi)
-        y = phi @ w_out + b_out
+        y = kernels.gauss_sum(self._augment(flat), coef, wt) + b_out
         if self.trend is not None:
             y += self._trend(flat)
         return y.reshape(x.shape[:-1] + (self.n_out,))
@@ -354,29 +355,34 @@ class OnboardModel:
         return np.vstack((mu.T * (2.0 * half_inv), -half_inv, -half_inv * np.einsum("ij,ij->i", mu, mu)))
 
     def _evaluator(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`predict`'s coefficients, output weights (N, n_out) and offsets with the standardisation folded in.
+        """`predict`'s coefficients, output weights (n_out, N) and offsets with the standardisation folded in.
 
         They depend on the parameters only, so they are cached until train / from_arrays change those.
         """
         if self._cache is None:
             bias = self._split(self._theta)[3]
-            self._cache = (self._coefficients(), self._block_weights() * self.y_scale,
+            self._cache = (self._coefficients(), np.ascontiguousarray((self._block_weights() * self.y_scale).T),
                            bias * self.y_scale + self.y_mean)
         return self._cache
 
     @staticmethod
-    def _exponent(x: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    def _augment(x: np.ndarray) -> np.ndarray:
+        """(n, dim + 2) [x, ||x||², 1]: times `_coefficients()`, the exponents of eq. 10 (`_exponent`)."""
+        return np.column_stack((x, np.einsum("ij,ij->i", x, x), np.ones(len(x))))
+
+    @classmethod
+    def _exponent(cls, x: np.ndarray, coef: np.ndarray) -> np.ndarray:
         """(n, N) -||x_i - μ_j||² / (2 σ_j²) of eq. 10 by one matrix product.
 
         ||x||² + ||μ||² - 2 x·μ with the 1/(2σ²) folded in: [x, ||x||², 1] @ `_coefficients()`.
         """
-        return np.column_stack((x, np.einsum("ij,ij->i", x, x), np.ones(len(x)))) @ coef
+        return cls._augment(x) @ coef
 
     def _loss_grad(self, x: np.ndarray, t: np.ndarray) -> tuple[float, np.ndarray]:
         """Loss Σ_m mean_i (ŷ_im - t_im)² on standardised targets t, and its flat gradient (analytic)."""
         mu, s, _, b = self._split(self._theta)
         e = self._exponent(x, self._coefficients())
-        phi = np.exp(e)
+        phi = kernels.exp(e)
         wb = self._block_weights()
         r = phi @ wb + b - t  # (B, n_out) residuals
         dy = (2.0 / len(x)) * r  # dL/dŷ

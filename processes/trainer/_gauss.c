@@ -1,0 +1,252 @@
+/* processes.trainer._gauss: the Gaussian RBF networks' hot loops in C (processes/trainer/kernels.py holds the
+ * numpy reference of each, and the choice between them).
+ *
+ * exp(a) is np.exp(a, out=a) of a C-contiguous float64 array.
+ * gauss_sum(xa, coef, wt, out) is out = np.exp(xa @ coef) @ wt.T, for xa (n, k), coef (k, N), wt (m, N),
+ * out (n, m), all C-contiguous float64, without the (n, N) intermediate: per point, the exponents of four
+ * neurons at a time, their exp, and their weighted sums, in registers.
+ *
+ * Why C: numpy vectorises float64 exp only with AVX-512; on an AVX2 machine (this VM, on some days) it calls
+ * libm once per value, ~10 ns, and the exp of 150 points x 1440 neurons is 80 % of a prediction. Here, on a
+ * CPU with AVX2 and FMA (checked at run time), exp is evaluated four values at a time: x = k ln2 + r with
+ * |r| <= ln2/2 (Cody-Waite, ln2 in two parts), exp(r) by its Taylor series to r^13 (truncation < 5e-18
+ * relative, below half an ulp), times 2^k built in two halves so that results that overflow or are subnormal
+ * come out as libm's (inf, subnormal, 0). Accuracy: within 2 ulp of libm's correctly rounded exp; NaN gives
+ * NaN. Without AVX2 (or after simd(False)) both functions use libm's exp. Neither touches a Python object between its checks and
+ * its return, so both release the GIL.
+ */
+#define PY_SSIZE_T_CLEAN
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <Python.h>
+#include <numpy/arrayobject.h>
+#include <math.h>
+#include <string.h>
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define HAVE_AVX2_PATH 1
+#include <immintrin.h>
+#endif
+
+#define MAX_OUT 8 /* outputs gauss_sum sums in registers; the networks have two */
+#define MAX_K 16  /* inputs + 2 it broadcasts into registers; the networks have 8 */
+
+static int use_avx2;
+
+#ifdef HAVE_AVX2_PATH
+#define AVX2 __attribute__((target("avx2,fma")))
+
+static inline AVX2 __m256d pow2(__m128i k) { /* 2^k for k in [-1022, 1023], four lanes */
+    __m256i biased = _mm256_cvtepi32_epi64(_mm_add_epi32(k, _mm_set1_epi32(1023)));
+    return _mm256_castsi256_pd(_mm256_slli_epi64(biased, 52));
+}
+
+static inline AVX2 __m256d exp4(__m256d x) {
+    /* clamp: exp(-746) is below half the least subnormal, exp(710) overflows; max(lo, x) returns x if x is
+     * NaN (its second operand), so NaN goes through */
+    x = _mm256_min_pd(_mm256_set1_pd(710.0), _mm256_max_pd(_mm256_set1_pd(-746.0), x));
+    __m256d kd = _mm256_round_pd(_mm256_mul_pd(x, _mm256_set1_pd(1.4426950408889634)),
+                                 _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    __m256d r = _mm256_fnmadd_pd(kd, _mm256_set1_pd(6.93147180369123816490e-01), x); /* ln2's high part */
+    r = _mm256_fnmadd_pd(kd, _mm256_set1_pd(1.90821492927058770002e-10), r);         /* and its low part */
+    /* exp(r) = 1 + r T(r), T = sum of r^i / (i + 1)! for i = 0..12 by Estrin's scheme (four levels of
+     * independent FMAs instead of Horner's chain of twelve, each waiting for the last); the 1 added last,
+     * in one rounding, keeps T's own rounding errors |r| <= 0.35 times smaller */
+    __m256d r2 = _mm256_mul_pd(r, r), r4 = _mm256_mul_pd(r2, r2), r8 = _mm256_mul_pd(r4, r4);
+#define PAIR(a, b) _mm256_fmadd_pd(_mm256_set1_pd(b), r, _mm256_set1_pd(a)) /* a + b r */
+    __m256d q0 = _mm256_fmadd_pd(PAIR(1.0 / 6, 1.0 / 24), r2, PAIR(1.0, 1.0 / 2));               /* r^0..3 */
+    __m256d q1 = _mm256_fmadd_pd(PAIR(1.0 / 5040, 1.0 / 40320), r2, PAIR(1.0 / 120, 1.0 / 720)); /* r^4..7 / r^4 */
+    __m256d q2 = _mm256_fmadd_pd(PAIR(1.0 / 39916800, 1.0 / 479001600), r2,
+                                 PAIR(1.0 / 362880, 1.0 / 3628800));                             /* r^8..11 / r^8 */
+#undef PAIR
+    __m256d q3 = _mm256_set1_pd(1.0 / 6227020800);                                               /* r^12 / r^12 */
+    __m256d T = _mm256_fmadd_pd(_mm256_fmadd_pd(q3, r4, q2), r8, _mm256_fmadd_pd(q1, r4, q0));
+    __m256d p = _mm256_fmadd_pd(r, T, _mm256_set1_pd(1.0));
+    /* 2^k as 2^(k>>1) 2^(k - (k>>1)): each half a normal number over the whole clamped range */
+    __m128i k = _mm256_cvtpd_epi32(kd);
+    __m128i k1 = _mm_srai_epi32(k, 1);
+    return _mm256_mul_pd(_mm256_mul_pd(p, pow2(k1)), pow2(_mm_sub_epi32(k, k1)));
+}
+
+static AVX2 void exp_avx2(double *a, npy_intp n) {
+    npy_intp i = 0;
+    for (; i + 4 <= n; i += 4) _mm256_storeu_pd(a + i, exp4(_mm256_loadu_pd(a + i)));
+    if (i < n) { /* the last 1..3 values through the same lanes, so that every value gets the same exp */
+        double tail[4] = {0.0, 0.0, 0.0, 0.0};
+        memcpy(tail, a + i, (size_t)(n - i) * sizeof(double));
+        _mm256_storeu_pd(tail, exp4(_mm256_loadu_pd(tail)));
+        memcpy(a + i, tail, (size_t)(n - i) * sizeof(double));
+    }
+}
+
+static inline AVX2 double hsum(__m256d v) {
+    __m128d s = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd(v, 1));
+    return _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)));
+}
+
+/* the exponents of neurons j..j+3 at a point whose coordinates are broadcast in xb[0..k) */
+static inline AVX2 __m256d exponents(const __m256d *xb, const double *coef, npy_intp k, npy_intp N, npy_intp j) {
+    __m256d e = _mm256_mul_pd(xb[0], _mm256_loadu_pd(coef + j));
+    for (npy_intp d = 1; d < k; d++) e = _mm256_fmadd_pd(xb[d], _mm256_loadu_pd(coef + d * N + j), e);
+    return e;
+}
+
+/* out rows i0 and i1 (the same row twice for an odd last point): two points per pass over the neurons, so
+ * that each load of coef and wt serves both, and their two exps run side by side */
+static AVX2 void gauss_rows_avx2(const double *xa, const double *coef, const double *wt, double *out,
+                                 npy_intp i0, npy_intp i1, npy_intp k, npy_intp N, npy_intp m) {
+    __m256d xb0[MAX_K], xb1[MAX_K], acc0[MAX_OUT], acc1[MAX_OUT];
+    for (npy_intp d = 0; d < k; d++) xb0[d] = _mm256_set1_pd(xa[i0 * k + d]), xb1[d] = _mm256_set1_pd(xa[i1 * k + d]);
+    for (npy_intp o = 0; o < m; o++) acc0[o] = acc1[o] = _mm256_setzero_pd();
+    npy_intp j = 0;
+    for (; j + 4 <= N; j += 4) {
+        __m256d phi0 = exp4(exponents(xb0, coef, k, N, j)), phi1 = exp4(exponents(xb1, coef, k, N, j));
+        for (npy_intp o = 0; o < m; o++) {
+            __m256d w = _mm256_loadu_pd(wt + o * N + j);
+            acc0[o] = _mm256_fmadd_pd(phi0, w, acc0[o]), acc1[o] = _mm256_fmadd_pd(phi1, w, acc1[o]);
+        }
+    }
+    if (j < N) { /* the last 1..3 neurons through the same lanes, with zero weights in the unused ones */
+        double e0[4] = {0.0, 0.0, 0.0, 0.0}, e1[4] = {0.0, 0.0, 0.0, 0.0};
+        for (npy_intp jj = j; jj < N; jj++)
+            for (npy_intp d = 0; d < k; d++)
+                e0[jj - j] = fma(xa[i0 * k + d], coef[d * N + jj], e0[jj - j]),
+                e1[jj - j] = fma(xa[i1 * k + d], coef[d * N + jj], e1[jj - j]);
+        __m256d phi0 = exp4(_mm256_loadu_pd(e0)), phi1 = exp4(_mm256_loadu_pd(e1));
+        for (npy_intp o = 0; o < m; o++) {
+            double w[4] = {0.0, 0.0, 0.0, 0.0};
+            for (npy_intp jj = j; jj < N; jj++) w[jj - j] = wt[o * N + jj];
+            __m256d wv = _mm256_loadu_pd(w);
+            acc0[o] = _mm256_fmadd_pd(phi0, wv, acc0[o]), acc1[o] = _mm256_fmadd_pd(phi1, wv, acc1[o]);
+        }
+    }
+    for (npy_intp o = 0; o < m; o++) out[i0 * m + o] = hsum(acc0[o]), out[i1 * m + o] = hsum(acc1[o]);
+}
+
+static AVX2 void gauss_sum_avx2(const double *xa, const double *coef, const double *wt, double *out,
+                                npy_intp n, npy_intp k, npy_intp N, npy_intp m) {
+    for (npy_intp i = 0; i < n; i += 2) gauss_rows_avx2(xa, coef, wt, out, i, i + 1 < n ? i + 1 : i, k, N, m);
+}
+#endif
+
+static void exp_libm(double *a, npy_intp n) {
+    for (npy_intp i = 0; i < n; i++) a[i] = exp(a[i]);
+}
+
+static void gauss_sum_libm(const double *xa, const double *coef, const double *wt, double *out,
+                           npy_intp n, npy_intp k, npy_intp N, npy_intp m) {
+    for (npy_intp i = 0; i < n; i++) {
+        const double *x = xa + i * k;
+        for (npy_intp o = 0; o < m; o++) out[i * m + o] = 0.0;
+        for (npy_intp j = 0; j < N; j++) {
+            double e = 0.0;
+            for (npy_intp d = 0; d < k; d++) e += x[d] * coef[d * N + j];
+            double phi = exp(e);
+            for (npy_intp o = 0; o < m; o++) out[i * m + o] += phi * wt[o * N + j];
+        }
+    }
+}
+
+/* a C-contiguous float64 ndarray of ndim dimensions (any if ndim < 0), writable if asked; else a TypeError
+ * naming the argument */
+static PyArrayObject *as_array(PyObject *obj, const char *name, int ndim, int writable) {
+    if (!PyArray_Check(obj)) {
+        PyErr_Format(PyExc_TypeError, "%s must be a numpy array, got %.100s", name, Py_TYPE(obj)->tp_name);
+        return NULL;
+    }
+    PyArrayObject *a = (PyArrayObject *)obj;
+    if (PyArray_TYPE(a) != NPY_FLOAT64 || !PyArray_IS_C_CONTIGUOUS(a) || (ndim >= 0 && PyArray_NDIM(a) != ndim) ||
+        (writable && !PyArray_ISWRITEABLE(a))) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s float64 array%s", name,
+                     writable ? ", writable" : "", ndim == 2 ? " of 2 dimensions" : "");
+        return NULL;
+    }
+    return a;
+}
+
+static PyObject *py_exp(PyObject *self, PyObject *arg) {
+    (void)self;
+    PyArrayObject *a = as_array(arg, "a", -1, 1);
+    if (a == NULL) return NULL;
+    double *data = (double *)PyArray_DATA(a);
+    npy_intp n = PyArray_SIZE(a);
+    Py_BEGIN_ALLOW_THREADS
+#ifdef HAVE_AVX2_PATH
+    if (use_avx2) exp_avx2(data, n);
+    else
+#endif
+        exp_libm(data, n);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_gauss_sum(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "gauss_sum(xa, coef, wt, out) takes 4 arguments");
+        return NULL;
+    }
+    PyArrayObject *xa = as_array(args[0], "xa", 2, 0), *coef = xa ? as_array(args[1], "coef", 2, 0) : NULL;
+    PyArrayObject *wt = coef ? as_array(args[2], "wt", 2, 0) : NULL, *out = wt ? as_array(args[3], "out", 2, 1) : NULL;
+    if (out == NULL) return NULL;
+    npy_intp n = PyArray_DIM(xa, 0), k = PyArray_DIM(xa, 1), N = PyArray_DIM(coef, 1), m = PyArray_DIM(wt, 0);
+    if (PyArray_DIM(coef, 0) != k || PyArray_DIM(wt, 1) != N || PyArray_DIM(out, 0) != n || PyArray_DIM(out, 1) != m ||
+        k < 1 || k > MAX_K || m > MAX_OUT) {
+        PyErr_Format(PyExc_ValueError, "gauss_sum: xa (%zd, %zd), coef (%zd, %zd), wt (%zd, %zd), out (%zd, %zd) do "
+                     "not fit xa (n, k), coef (k, N), wt (m, N), out (n, m) with 1 <= k <= %d, m <= %d",
+                     (Py_ssize_t)n, (Py_ssize_t)k, (Py_ssize_t)PyArray_DIM(coef, 0), (Py_ssize_t)N,
+                     (Py_ssize_t)m, (Py_ssize_t)PyArray_DIM(wt, 1), (Py_ssize_t)PyArray_DIM(out, 0),
+                     (Py_ssize_t)PyArray_DIM(out, 1), MAX_K, MAX_OUT);
+        return NULL;
+    }
+    const double *px = PyArray_DATA(xa), *pc = PyArray_DATA(coef), *pw = PyArray_DATA(wt);
+    double *po = PyArray_DATA(out);
+    Py_BEGIN_ALLOW_THREADS
+#ifdef HAVE_AVX2_PATH
+    if (use_avx2) gauss_sum_avx2(px, pc, pw, po, n, k, N, m);
+    else
+#endif
+        gauss_sum_libm(px, pc, pw, po, n, k, N, m);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static int cpu_has_avx2(void) {
+#ifdef HAVE_AVX2_PATH
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+#else
+    return 0;
+#endif
+}
+
+static PyObject *py_simd(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs > 1) {
+        PyErr_SetString(PyExc_TypeError, "simd([on]) takes at most 1 argument");
+        return NULL;
+    }
+    if (nargs == 1) {
+        int on = PyObject_IsTrue(args[0]);
+        if (on < 0) return NULL;
+        use_avx2 = on && cpu_has_avx2();
+    }
+    return PyUnicode_FromString(use_avx2 ? "avx2" : "libm");
+}
+
+static PyMethodDef methods[] = {
+    {"exp", py_exp, METH_O, "exp(a): np.exp(a, out=a) of a C-contiguous float64 array"},
+    {"gauss_sum", (PyCFunction)(void (*)(void))py_gauss_sum, METH_FASTCALL,
+     "gauss_sum(xa, coef, wt, out): out = exp(xa @ coef) @ wt.T, without the intermediate"},
+    {"simd", (PyCFunction)(void (*)(void))py_simd, METH_FASTCALL,
+     "simd([on]) -> 'avx2' (four values at a time) or 'libm' (one); on: use AVX2 if the CPU has it, or not"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "processes.trainer._gauss", NULL, -1, methods,
+                                    NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__gauss(void) {
+    use_avx2 = cpu_has_avx2();
+    import_array();
+    return PyModule_Create(&module);
+}
