@@ -49,7 +49,7 @@ def test_exp_returns_a_new_array_like_np_exp():
     assert x[0, 0] == -2.0
 
 
-@pytest.mark.parametrize(("n", "N", "m"), [(1, 1, 1), (3, 5, 2), (150, 1440, 2), (7, 1443, 3), (2, 4, 8)])
+@pytest.mark.parametrize(("n", "N", "m"), [(1, 1, 1), (3, 5, 2), (150, 1440, 2), (7, 1443, 3), (2, 4, 9)])
 def test_gauss_sum_is_the_product_of_the_exps_with_the_weights(simd, n, N, m):
     rng = np.random.default_rng(n * N + m)
     k = 8
@@ -73,8 +73,8 @@ def test_gauss_sum_refuses_what_does_not_fit_naming_it():
         _gauss.gauss_sum(xa, coef, [[0.0] * 10] * 2, out)
     with pytest.raises(ValueError, match=r"xa \(3, 8\), coef \(8, 10\), wt \(2, 11\), out \(3, 2\) do not fit"):
         _gauss.gauss_sum(xa, coef, np.zeros((2, 11)), out)
-    with pytest.raises(ValueError, match="m <= 8"):
-        _gauss.gauss_sum(xa, coef, np.zeros((9, 10)), np.zeros((3, 9)))
+    with pytest.raises(ValueError, match="k >= 1"):
+        _gauss.gauss_sum(np.zeros((3, 0)), np.zeros((0, 10)), wt, out)
     with pytest.raises(TypeError, match="a must be a C-contiguous, writable float64 array"):
         _gauss.exp(np.zeros(3, dtype=np.int64))
     with pytest.raises(TypeError, match="takes 4 arguments"):

@@ -3,17 +3,17 @@
  *
  * exp(a) is np.exp(a, out=a) of a C-contiguous float64 array.
  * gauss_sum(xa, coef, wt, out) is out = np.exp(xa @ coef) @ wt.T, for xa (n, k), coef (k, N), wt (m, N),
- * out (n, m), all C-contiguous float64, without the (n, N) intermediate: per point, the exponents of four
- * neurons at a time, their exp, and their weighted sums, in registers.
+ * out (n, m), all C-contiguous float64, without the (n, N) intermediate: per point, its N exponents, their
+ * exp and their weighted sums, in a row that stays in L1.
  *
  * Why C: numpy vectorises float64 exp only with AVX-512; on an AVX2 machine (this VM, on some days) it calls
- * libm once per value, ~10 ns, and the exp of 150 points x 1440 neurons is 80 % of a prediction. Here, on a
- * CPU with AVX2 and FMA (checked at run time), exp is evaluated four values at a time: x = k ln2 + r with
- * |r| <= ln2/2 (Cody-Waite, ln2 in two parts), exp(r) by its Taylor series to r^13 (truncation < 5e-18
- * relative, below half an ulp), times 2^k built in two halves so that results that overflow or are subnormal
- * come out as libm's (inf, subnormal, 0). Accuracy: within 2 ulp of libm's correctly rounded exp; NaN gives
- * NaN. Without AVX2 (or after simd(False)) both functions use libm's exp. Neither touches a Python object between its checks and
- * its return, so both release the GIL.
+ * libm once per value, ~5-10 ns, and the exp of 150 points x 1440 neurons was 80 % of a prediction. Here, on
+ * a CPU with AVX2 and FMA (checked at run time), exp is evaluated four values at a time: x = k ln2 + r with
+ * |r| <= ln2/2 (Cody-Waite, ln2 in two parts), exp(r) by a polynomial (C below), times 2^k: added to the
+ * exponent bits where the result is a normal number, else built in two halves so that results that
+ * overflow or are subnormal come out as libm's (inf, subnormal, 0). Accuracy: within 1 ulp of libm's exp
+ * (tests/test_kernels.py); NaN gives NaN. Without AVX2 (or after simd(False)) both functions use libm's exp.
+ * Neither touches a Python object between its checks and its return, so both release the GIL.
  */
 #define PY_SSIZE_T_CLEAN
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
@@ -27,8 +27,6 @@
 #include <immintrin.h>
 #endif
 
-#define MAX_OUT 8 /* outputs gauss_sum sums in registers; the networks have two */
-#define MAX_K 16  /* inputs + 2 it broadcasts into registers; the networks have 8 */
 
 static int use_avx2;
 
@@ -40,7 +38,21 @@ static inline AVX2 __m256d pow2(__m128i k) { /* 2^k for k in [-1022, 1023], four
     return _mm256_castsi256_pd(_mm256_slli_epi64(biased, 52));
 }
 
+/* exp(r) - 1 - r = r^2 (C[0] + C[1] r + ... + C[10] r^10) on |r| <= ln2/2: the interpolating polynomial of
+ * (e^r - 1 - r) / r^2 at the 11 Chebyshev nodes of that interval, worked out in 60-digit arithmetic
+ * (mpmath) and rounded to double; its own error is 0.003 ulp of exp (Taylor's 1/(k+2)! to the same degree
+ * would be 1.5 ulp) */
+static const double C[11] = {0.5, 0.1666666666666667, 0.04166666666666667, 0.008333333333326141,
+                             0.0013888888888883752, 0.00019841269874800493, 2.4801587325533363e-05,
+                             2.7557255425746435e-06, 2.7557273661348637e-07, 2.510520637395701e-08,
+                             2.0914679376583935e-09};
+
 static inline AVX2 __m256d exp4(__m256d x) {
+    /* where every lane's result is a normal number (and x not NaN), 2^k goes into p's exponent bits by an
+     * integer add; else the slow way below, which no Gaussian of the networks takes */
+    __m256d normal = _mm256_and_pd(_mm256_cmp_pd(x, _mm256_set1_pd(-707.0), _CMP_GE_OQ),
+                                   _mm256_cmp_pd(x, _mm256_set1_pd(709.0), _CMP_LE_OQ));
+    int all_normal = _mm256_movemask_pd(normal) == 0xF;
     /* clamp: exp(-746) is below half the least subnormal, exp(710) overflows; max(lo, x) returns x if x is
      * NaN (its second operand), so NaN goes through */
     x = _mm256_min_pd(_mm256_set1_pd(710.0), _mm256_max_pd(_mm256_set1_pd(-746.0), x));
@@ -48,21 +60,21 @@ static inline AVX2 __m256d exp4(__m256d x) {
                                  _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
     __m256d r = _mm256_fnmadd_pd(kd, _mm256_set1_pd(6.93147180369123816490e-01), x); /* ln2's high part */
     r = _mm256_fnmadd_pd(kd, _mm256_set1_pd(1.90821492927058770002e-10), r);         /* and its low part */
-    /* exp(r) = 1 + r T(r), T = sum of r^i / (i + 1)! for i = 0..12 by Estrin's scheme (four levels of
-     * independent FMAs instead of Horner's chain of twelve, each waiting for the last); the 1 added last,
-     * in one rounding, keeps T's own rounding errors |r| <= 0.35 times smaller */
+    /* C's polynomial by Estrin's scheme (four levels of independent FMAs, not Horner's chain of ten, each
+     * waiting for the last), then p = 1 + (r + r^2 u): the 1 added last, in one rounding */
     __m256d r2 = _mm256_mul_pd(r, r), r4 = _mm256_mul_pd(r2, r2), r8 = _mm256_mul_pd(r4, r4);
-#define PAIR(a, b) _mm256_fmadd_pd(_mm256_set1_pd(b), r, _mm256_set1_pd(a)) /* a + b r */
-    __m256d q0 = _mm256_fmadd_pd(PAIR(1.0 / 6, 1.0 / 24), r2, PAIR(1.0, 1.0 / 2));               /* r^0..3 */
-    __m256d q1 = _mm256_fmadd_pd(PAIR(1.0 / 5040, 1.0 / 40320), r2, PAIR(1.0 / 120, 1.0 / 720)); /* r^4..7 / r^4 */
-    __m256d q2 = _mm256_fmadd_pd(PAIR(1.0 / 39916800, 1.0 / 479001600), r2,
-                                 PAIR(1.0 / 362880, 1.0 / 3628800));                             /* r^8..11 / r^8 */
+#define PAIR(i) _mm256_fmadd_pd(_mm256_set1_pd(C[i + 1]), r, _mm256_set1_pd(C[i])) /* C[i] + C[i+1] r */
+    __m256d q0 = _mm256_fmadd_pd(PAIR(2), r2, PAIR(0));                             /* r^0..3 */
+    __m256d q1 = _mm256_fmadd_pd(PAIR(6), r2, PAIR(4));                             /* r^4..7 / r^4 */
+    __m256d q2 = _mm256_fmadd_pd(_mm256_set1_pd(C[10]), r2, PAIR(8));               /* r^8..10 / r^8 */
 #undef PAIR
-    __m256d q3 = _mm256_set1_pd(1.0 / 6227020800);                                               /* r^12 / r^12 */
-    __m256d T = _mm256_fmadd_pd(_mm256_fmadd_pd(q3, r4, q2), r8, _mm256_fmadd_pd(q1, r4, q0));
-    __m256d p = _mm256_fmadd_pd(r, T, _mm256_set1_pd(1.0));
-    /* 2^k as 2^(k>>1) 2^(k - (k>>1)): each half a normal number over the whole clamped range */
+    __m256d u = _mm256_fmadd_pd(q2, r8, _mm256_fmadd_pd(q1, r4, q0));
+    __m256d p = _mm256_add_pd(_mm256_fmadd_pd(r2, u, r), _mm256_set1_pd(1.0));
     __m128i k = _mm256_cvtpd_epi32(kd);
+    if (all_normal)
+        return _mm256_castsi256_pd(_mm256_add_epi64(_mm256_castpd_si256(p),
+                                                    _mm256_slli_epi64(_mm256_cvtepi32_epi64(k), 52)));
+    /* 2^k as 2^(k>>1) 2^(k - (k>>1)): each half a normal number over the whole clamped range */
     __m128i k1 = _mm_srai_epi32(k, 1);
     return _mm256_mul_pd(_mm256_mul_pd(p, pow2(k1)), pow2(_mm_sub_epi32(k, k1)));
 }
@@ -83,48 +95,39 @@ static inline AVX2 double hsum(__m256d v) {
     return _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)));
 }
 
-/* the exponents of neurons j..j+3 at a point whose coordinates are broadcast in xb[0..k) */
-static inline AVX2 __m256d exponents(const __m256d *xb, const double *coef, npy_intp k, npy_intp N, npy_intp j) {
-    __m256d e = _mm256_mul_pd(xb[0], _mm256_loadu_pd(coef + j));
-    for (npy_intp d = 1; d < k; d++) e = _mm256_fmadd_pd(xb[d], _mm256_loadu_pd(coef + d * N + j), e);
-    return e;
-}
-
-/* out rows i0 and i1 (the same row twice for an odd last point): two points per pass over the neurons, so
- * that each load of coef and wt serves both, and their two exps run side by side */
-static AVX2 void gauss_rows_avx2(const double *xa, const double *coef, const double *wt, double *out,
-                                 npy_intp i0, npy_intp i1, npy_intp k, npy_intp N, npy_intp m) {
-    __m256d xb0[MAX_K], xb1[MAX_K], acc0[MAX_OUT], acc1[MAX_OUT];
-    for (npy_intp d = 0; d < k; d++) xb0[d] = _mm256_set1_pd(xa[i0 * k + d]), xb1[d] = _mm256_set1_pd(xa[i1 * k + d]);
-    for (npy_intp o = 0; o < m; o++) acc0[o] = acc1[o] = _mm256_setzero_pd();
-    npy_intp j = 0;
-    for (; j + 4 <= N; j += 4) {
-        __m256d phi0 = exp4(exponents(xb0, coef, k, N, j)), phi1 = exp4(exponents(xb1, coef, k, N, j));
-        for (npy_intp o = 0; o < m; o++) {
-            __m256d w = _mm256_loadu_pd(wt + o * N + j);
-            acc0[o] = _mm256_fmadd_pd(phi0, w, acc0[o]), acc1[o] = _mm256_fmadd_pd(phi1, w, acc1[o]);
-        }
-    }
-    if (j < N) { /* the last 1..3 neurons through the same lanes, with zero weights in the unused ones */
-        double e0[4] = {0.0, 0.0, 0.0, 0.0}, e1[4] = {0.0, 0.0, 0.0, 0.0};
-        for (npy_intp jj = j; jj < N; jj++)
-            for (npy_intp d = 0; d < k; d++)
-                e0[jj - j] = fma(xa[i0 * k + d], coef[d * N + jj], e0[jj - j]),
-                e1[jj - j] = fma(xa[i1 * k + d], coef[d * N + jj], e1[jj - j]);
-        __m256d phi0 = exp4(_mm256_loadu_pd(e0)), phi1 = exp4(_mm256_loadu_pd(e1));
-        for (npy_intp o = 0; o < m; o++) {
-            double w[4] = {0.0, 0.0, 0.0, 0.0};
-            for (npy_intp jj = j; jj < N; jj++) w[jj - j] = wt[o * N + jj];
-            __m256d wv = _mm256_loadu_pd(w);
-            acc0[o] = _mm256_fmadd_pd(phi0, wv, acc0[o]), acc1[o] = _mm256_fmadd_pd(phi1, wv, acc1[o]);
-        }
-    }
-    for (npy_intp o = 0; o < m; o++) out[i0 * m + o] = hsum(acc0[o]), out[i1 * m + o] = hsum(acc1[o]);
-}
-
+/* out = exp(xa @ coef) @ wt.T in three short loops per point over a row of N exponents (row: N doubles, in
+ * L1): the exponents, their exp, the weighted sums. Each loop's iterations are independent and small, so the
+ * CPU overlaps many of them and hides the latency of their FMA chains, which one fused loop body of ~100
+ * instructions could not (it ran 1.5x slower) */
 static AVX2 void gauss_sum_avx2(const double *xa, const double *coef, const double *wt, double *out,
-                                npy_intp n, npy_intp k, npy_intp N, npy_intp m) {
-    for (npy_intp i = 0; i < n; i += 2) gauss_rows_avx2(xa, coef, wt, out, i, i + 1 < n ? i + 1 : i, k, N, m);
+                                npy_intp n, npy_intp k, npy_intp N, npy_intp m, double *row) {
+    npy_intp full = N - N % 4;
+    for (npy_intp i = 0; i < n; i++) {
+        const double *x = xa + i * k;
+        for (npy_intp j = 0; j < full; j += 4) {
+            __m256d e = _mm256_mul_pd(_mm256_set1_pd(x[0]), _mm256_loadu_pd(coef + j));
+            for (npy_intp d = 1; d < k; d++) e = _mm256_fmadd_pd(_mm256_set1_pd(x[d]), _mm256_loadu_pd(coef + d * N + j), e);
+            _mm256_storeu_pd(row + j, e);
+        }
+        for (npy_intp j = full; j < N; j++) {
+            double e = 0.0;
+            for (npy_intp d = 0; d < k; d++) e = fma(x[d], coef[d * N + j], e);
+            row[j] = e;
+        }
+        exp_avx2(row, N);
+        for (npy_intp o = 0; o < m; o++) {
+            const double *w = wt + o * N;
+            __m256d a0 = _mm256_setzero_pd(), a1 = _mm256_setzero_pd();  /* two chains of FMAs, not one */
+            npy_intp j = 0;
+            for (; j + 8 <= N; j += 8) {
+                a0 = _mm256_fmadd_pd(_mm256_loadu_pd(row + j), _mm256_loadu_pd(w + j), a0);
+                a1 = _mm256_fmadd_pd(_mm256_loadu_pd(row + j + 4), _mm256_loadu_pd(w + j + 4), a1);
+            }
+            double s = hsum(_mm256_add_pd(a0, a1));
+            for (; j < N; j++) s = fma(row[j], w[j], s);
+            out[i * m + o] = s;
+        }
+    }
 }
 #endif
 
@@ -190,23 +193,26 @@ static PyObject *py_gauss_sum(PyObject *self, PyObject *const *args, Py_ssize_t 
     if (out == NULL) return NULL;
     npy_intp n = PyArray_DIM(xa, 0), k = PyArray_DIM(xa, 1), N = PyArray_DIM(coef, 1), m = PyArray_DIM(wt, 0);
     if (PyArray_DIM(coef, 0) != k || PyArray_DIM(wt, 1) != N || PyArray_DIM(out, 0) != n || PyArray_DIM(out, 1) != m ||
-        k < 1 || k > MAX_K || m > MAX_OUT) {
+        k < 1) {
         PyErr_Format(PyExc_ValueError, "gauss_sum: xa (%zd, %zd), coef (%zd, %zd), wt (%zd, %zd), out (%zd, %zd) do "
-                     "not fit xa (n, k), coef (k, N), wt (m, N), out (n, m) with 1 <= k <= %d, m <= %d",
+                     "not fit xa (n, k), coef (k, N), wt (m, N), out (n, m) with k >= 1",
                      (Py_ssize_t)n, (Py_ssize_t)k, (Py_ssize_t)PyArray_DIM(coef, 0), (Py_ssize_t)N,
                      (Py_ssize_t)m, (Py_ssize_t)PyArray_DIM(wt, 1), (Py_ssize_t)PyArray_DIM(out, 0),
-                     (Py_ssize_t)PyArray_DIM(out, 1), MAX_K, MAX_OUT);
+                     (Py_ssize_t)PyArray_DIM(out, 1));
         return NULL;
     }
     const double *px = PyArray_DATA(xa), *pc = PyArray_DATA(coef), *pw = PyArray_DATA(wt);
     double *po = PyArray_DATA(out);
+    double *row = PyMem_RawMalloc((size_t)(N > 0 ? N : 1) * sizeof(double)); /* one point's exponents */
+    if (row == NULL) return PyErr_NoMemory();
     Py_BEGIN_ALLOW_THREADS
 #ifdef HAVE_AVX2_PATH
-    if (use_avx2) gauss_sum_avx2(px, pc, pw, po, n, k, N, m);
+    if (use_avx2) gauss_sum_avx2(px, pc, pw, po, n, k, N, m, row);
     else
 #endif
         gauss_sum_libm(px, pc, pw, po, n, k, N, m);
     Py_END_ALLOW_THREADS
+    PyMem_RawFree(row);
     Py_RETURN_NONE;
 }
 

@@ -2,7 +2,7 @@
 
 numpy vectorises float64 exp only with AVX-512; on an AVX2-only CPU it calls libm once per value (~10 ns
 here), and the 216k exps of 150 points x 1440 neurons were 80 % of a prediction and half of a training
-iteration. The C versions evaluate four values at a time with AVX2 and FMA (within 2 ulp of libm's exp,
+iteration. The C versions evaluate four values at a time with AVX2 and FMA (within 1 ulp of libm's exp,
 tests/test_rbf.py). The numpy functions below are the reference each C one is tested against.
 DSIM_PURE_PYTHON=1 (as for dsim's wire) or a build without a C compiler uses them.
 """
