@@ -47,15 +47,8 @@ static const double C[11] = {0.5, 0.1666666666666667, 0.04166666666666667, 0.008
                              2.7557255425746435e-06, 2.7557273661348637e-07, 2.510520637395701e-08,
                              2.0914679376583935e-09};
 
-static inline AVX2 __m256d exp4(__m256d x) {
-    /* where every lane's result is a normal number (and x not NaN), 2^k goes into p's exponent bits by an
-     * integer add; else the slow way below, which no Gaussian of the networks takes */
-    __m256d normal = _mm256_and_pd(_mm256_cmp_pd(x, _mm256_set1_pd(-707.0), _CMP_GE_OQ),
-                                   _mm256_cmp_pd(x, _mm256_set1_pd(709.0), _CMP_LE_OQ));
-    int all_normal = _mm256_movemask_pd(normal) == 0xF;
-    /* clamp: exp(-746) is below half the least subnormal, exp(710) overflows; max(lo, x) returns x if x is
-     * NaN (its second operand), so NaN goes through */
-    x = _mm256_min_pd(_mm256_set1_pd(710.0), _mm256_max_pd(_mm256_set1_pd(-746.0), x));
+/* x = k ln2 + r, |r| <= ln2/2, and p = exp(r) */
+static inline AVX2 void reduce(__m256d x, __m256d *p, __m128i *k) {
     __m256d kd = _mm256_round_pd(_mm256_mul_pd(x, _mm256_set1_pd(1.4426950408889634)),
                                  _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
     __m256d r = _mm256_fnmadd_pd(kd, _mm256_set1_pd(6.93147180369123816490e-01), x); /* ln2's high part */
@@ -69,12 +62,26 @@ static inline AVX2 __m256d exp4(__m256d x) {
     __m256d q2 = _mm256_fmadd_pd(_mm256_set1_pd(C[10]), r2, PAIR(8));               /* r^8..10 / r^8 */
 #undef PAIR
     __m256d u = _mm256_fmadd_pd(q2, r8, _mm256_fmadd_pd(q1, r4, q0));
-    __m256d p = _mm256_add_pd(_mm256_fmadd_pd(r2, u, r), _mm256_set1_pd(1.0));
-    __m128i k = _mm256_cvtpd_epi32(kd);
-    if (all_normal)
+    *p = _mm256_add_pd(_mm256_fmadd_pd(r2, u, r), _mm256_set1_pd(1.0));
+    *k = _mm256_cvtpd_epi32(kd);
+}
+
+static inline AVX2 __m256d exp4(__m256d x) {
+    __m256d p;
+    __m128i k;
+    /* where every lane's result is a normal number (and x not NaN), 2^k goes into p's exponent bits by an
+     * integer add; else the slow way below, which no Gaussian of the networks takes */
+    __m256d normal = _mm256_and_pd(_mm256_cmp_pd(x, _mm256_set1_pd(-707.0), _CMP_GE_OQ),
+                                   _mm256_cmp_pd(x, _mm256_set1_pd(709.0), _CMP_LE_OQ));
+    if (_mm256_movemask_pd(normal) == 0xF) {
+        reduce(x, &p, &k);
         return _mm256_castsi256_pd(_mm256_add_epi64(_mm256_castpd_si256(p),
                                                     _mm256_slli_epi64(_mm256_cvtepi32_epi64(k), 52)));
-    /* 2^k as 2^(k>>1) 2^(k - (k>>1)): each half a normal number over the whole clamped range */
+    }
+    /* clamp: exp(-746) is below half the least subnormal, exp(710) overflows; max(lo, x) returns x if x is
+     * NaN (its second operand), so NaN goes through; then 2^k as 2^(k>>1) 2^(k - (k>>1)), each half a
+     * normal number over the whole clamped range */
+    reduce(_mm256_min_pd(_mm256_set1_pd(710.0), _mm256_max_pd(_mm256_set1_pd(-746.0), x)), &p, &k);
     __m128i k1 = _mm_srai_epi32(k, 1);
     return _mm256_mul_pd(_mm256_mul_pd(p, pow2(k1)), pow2(_mm_sub_epi32(k, k1)));
 }
@@ -99,16 +106,29 @@ static inline AVX2 double hsum(__m256d v) {
  * L1): the exponents, their exp, the weighted sums. Each loop's iterations are independent and small, so the
  * CPU overlaps many of them and hides the latency of their FMA chains, which one fused loop body of ~100
  * instructions could not (it ran 1.5x slower) */
+/* row[0..full) = exponents of the neurons at point x (k coordinates): always inlined, so that a call with a
+ * constant k unrolls the inner loop and (row not aliasing x) broadcasts x into registers once, not once per
+ * four neurons */
+static inline __attribute__((always_inline)) AVX2 void row_exponents(const double *restrict x,
+                                                                     const double *restrict coef,
+                                                                     double *restrict row, npy_intp full,
+                                                                     npy_intp k, npy_intp N) {
+    for (npy_intp j = 0; j < full; j += 4) {
+        __m256d e = _mm256_mul_pd(_mm256_set1_pd(x[0]), _mm256_loadu_pd(coef + j));
+        for (npy_intp d = 1; d < k; d++) e = _mm256_fmadd_pd(_mm256_set1_pd(x[d]), _mm256_loadu_pd(coef + d * N + j), e);
+        _mm256_storeu_pd(row + j, e);
+    }
+}
+
 static AVX2 void gauss_sum_avx2(const double *xa, const double *coef, const double *wt, double *out,
                                 npy_intp n, npy_intp k, npy_intp N, npy_intp m, double *row) {
     npy_intp full = N - N % 4;
     for (npy_intp i = 0; i < n; i++) {
         const double *x = xa + i * k;
-        for (npy_intp j = 0; j < full; j += 4) {
-            __m256d e = _mm256_mul_pd(_mm256_set1_pd(x[0]), _mm256_loadu_pd(coef + j));
-            for (npy_intp d = 1; d < k; d++) e = _mm256_fmadd_pd(_mm256_set1_pd(x[d]), _mm256_loadu_pd(coef + d * N + j), e);
-            _mm256_storeu_pd(row + j, e);
-        }
+        if (k == 8) /* the networks' [alpha, u1..u5, |x|^2, 1]: a copy of the loop for k = 8 keeps x in registers */
+            row_exponents(x, coef, row, full, 8, N);
+        else
+            row_exponents(x, coef, row, full, k, N);
         for (npy_intp j = full; j < N; j++) {
             double e = 0.0;
             for (npy_intp d = 0; d < k; d++) e = fma(x[d], coef[d * N + j], e);
