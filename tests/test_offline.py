@@ -13,7 +13,8 @@ from processes.optimiser.offline import Trainer, physical_predict, predict_optim
 from processes.optimiser.wander import wander
 from tools.bench_optimiser import plant_samples
 from tools.predict_offline import main as predict_offline
-from tools.predict_offline import read_recording, read_run, write_run
+from processes.windtunnel.plant import Plant
+from tools.predict_offline import ideal, read_recording, read_run, write_run
 
 from .conftest import wait_for
 from .test_rbf import polar
@@ -108,6 +109,26 @@ def test_plant_data_is_compared_with_the_true_optimum(tmp_path, capsys):
     assert t["CD_opt"] < t["CD_jig"] and t["CD"] >= t["CD_opt"] * (1 - 1e-3)  # nothing beats the optimum
     assert t["CD_error_pct"] == pytest.approx(100 * (t["CD"] / t["CD_opt"] - 1))
     assert DOMAIN.alpha[0] - 2 < t["alpha"] < DOMAIN.alpha[1] and np.isfinite(t["CL_commanded"])
+
+
+def test_ideal_swaps_the_readings_for_the_rigs_truth_at_the_true_angle(tmp_path, capsys):
+    x, y_true, phases = plant_samples(DOMAIN, seed=0)  # hosts.yaml's rig: the physical plant, eps_true 1.6
+    x, y_true, phases = x[::4], y_true[::4], phases[::4]
+    noisy = y_true + np.random.default_rng(1).normal(0.0, [0.01, 0.002], y_true.shape)
+    write_run(tmp_path, x, noisy, phases, DOMAIN, eps=1.5)  # the run's estimate: 0.1 deg off
+    src = read_run(tmp_path)
+    assert np.allclose(src.psi, src.x[:, 0] - 1.5)
+    truth = ideal(src, "hosts.yaml")
+    # the plant at psi + 1.6 with each commanded shape: the readings are gone, the inputs stay as recorded
+    want = [(lambda a: [a.CL, a.CD])(Plant(preset="physical").evaluate(psi + 1.6, DOMAIN.z(xi), 15.0, 1.225))
+            for xi, psi in zip(src.x, src.psi)]
+    assert np.array_equal(truth.x, src.x) and np.allclose(truth.y, want, rtol=1e-9, atol=1e-10)  # the solver warm-starts
+    assert not np.allclose(truth.y, src.y, atol=1e-3)
+    assert predict_offline([str(tmp_path), "--ideal", "hosts.yaml", "--CLt", "0.65", "--sizes", *map(str, SIZES),
+                            "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ideal"] == "hosts.yaml"
+    assert predict_offline([str(tmp_path), "--ideal", "hosts.lab.yaml", "--CLt", "0.65"]) == 2  # a real rig
+    assert "not a simulated rig" in capsys.readouterr().err
 
 
 def test_a_recording_gives_its_opt_sample_stream(make_bus, tmp_path, capsys):

@@ -2,6 +2,7 @@
 """Predict the optimal shape, alpha and CD for target CLs from measured samples (paper §VI-D).
 
     python tools/predict_offline.py SOURCE [--CLt 0.35 0.5 0.65 0.8] [--preset physical | --truth] [--json]
+    python tools/predict_offline.py RUN_DIR --truth --ideal HOSTS   # the same, trained on the rig's truth
 
 The online training is replayed off-line (processes/optimiser/offline.py): the samples are fed one by one
 to the replay buffer and the onboard model as the trainer does, 25% kept for validation, and the
@@ -18,6 +19,10 @@ plant's true optimum at that CLt (processes/windtunnel/optimum.py, as tools/refe
 true CD of the predicted shape (the plant trimmed to CLt with the predicted z) against the optimum's,
 and the model's CD against it, in %. V and rho of that comparison: the samples' mean (run directory:
 their V and rho; recording: its tunnel.V and tunnel.rho), else 15 m/s and 1.225 kg/m³, unless given.
+
+--ideal HOSTS (a run directory of the simulated rig) replaces every sample's readings by the plant's truth
+at its true angle and commanded shape: the difference to the run without it is what the measurement's
+errors (the balance's scatter and drift, the misalignment estimate) cost the prediction.
 
 Prints one JSON object with --json (the RMSE history included), else a summary; progress on stderr.
 """
@@ -58,6 +63,7 @@ class Source:
     counts: dict[str, int]  # samples per origin
     V: float | None  # mean airspeed and density of the samples, where the source has them
     rho: float | None
+    psi: np.ndarray | None = None  # (n,) table angle of each sample, deg (a run directory's; not a recording's)
 
 
 def say(msg: str) -> None:
@@ -102,23 +108,50 @@ def read_run(path: Path) -> Source:
     counts["not taught"] = len(records) - len(taught)  # the sweep as first reduced, and any other phase
     V, rho = (float(np.mean([s[k] for s in taught])) if taught and all(k in s for s in taught) else None
               for k in ("V", "rho"))
-    return Source(np.array(x, float), np.array(y, float), domain, counts, V, rho)
+    psi = [p["psi"] for p in points] + [s["psi"] for s in taught]
+    return Source(np.array(x, float), np.array(y, float), domain, counts, V, rho, np.array(psi, float))
+
+
+def ideal(src: Source, hosts: str) -> Source:
+    """The same samples with the simulated rig's truth for their readings: the plant of the hosts file at the
+    true angle (psi + its eps_true) and the commanded shape, at the samples' mean V and rho. Training on it
+    shows what the balance's errors and the misalignment estimate cost the prediction. Samples where the
+    plant has no solution (past stall) are dropped."""
+    from tools.compare_truth import sim_truth  # a tool's helper: reads the hosts file's hidden parameters
+    if src.psi is None:
+        raise ValueError("--ideal needs a run directory (a recording has no table angles)")
+    found = sim_truth(hosts)
+    if found is None:
+        raise ValueError(f"{hosts}: not a simulated rig (no windtunnel, or a real turntable)")
+    plant, eps_true = found
+    V, rho = src.V or V_DEFAULT, src.rho or RHO_DEFAULT
+    keep, y = [], []
+    for i, (x, psi) in enumerate(zip(src.x, src.psi)):
+        try:
+            a = plant.evaluate(psi + eps_true, src.domain.z(x), V, rho)
+        except (LiftingLineError, np.linalg.LinAlgError):
+            continue
+        keep.append(i)
+        y.append([a.CL, a.CD])
+    counts = src.counts | {"ideal: no plant solution": len(src.x) - len(keep)}
+    return Source(src.x[keep], np.array(y), src.domain, counts, V, rho, src.psi[keep])
 
 
 def write_run(path: Path, x: np.ndarray, y: np.ndarray, phases: list[str], domain: Domain,
               eps: float = 0.0, V: float = V_DEFAULT, rho: float = RHO_DEFAULT) -> None:
     """A run directory as the optimiser records one (the fields `read_run` uses), from true samples.
 
-    Baseline samples go to samples.jsonl as reduced before the misalignment eps was known (alpha = psi,
-    lift and drag rotated by eps into each other) and to baseline.json reduced with it (as given)."""
+    Every sample's table angle psi is its alpha - eps. Baseline samples go to samples.jsonl as reduced before
+    the misalignment eps was known (alpha = psi, lift and drag rotated by eps into each other) and to
+    baseline.json reduced with it (as given)."""
     path.mkdir(parents=True, exist_ok=True)
     domain_d = {"alpha": list(domain.alpha), "u": list(domain.u), "q": domain.q, "z_max": domain.z_max}
     (path / "run.json").write_text(json.dumps({"domain": domain_d}) + "\n")
     c, s = math.cos(math.radians(eps)), math.sin(math.radians(eps))
     points, lines = [], []
     for i, (xi, (CL, CD), phase) in enumerate(zip(np.asarray(x, float), np.asarray(y, float), phases)):
-        record = {"i": i, "phase": phase, "alpha": float(xi[0]), "u_cmd": xi[1:].tolist(), "CL": float(CL),
-                  "CD": float(CD), "eps": eps, "V": V, "rho": rho}
+        record = {"i": i, "phase": phase, "psi": float(xi[0]) - eps, "alpha": float(xi[0]), "u_cmd": xi[1:].tolist(),
+                  "CL": float(CL), "CD": float(CD), "eps": eps, "V": V, "rho": rho}
         if phase == "baseline":
             points.append({"psi": float(xi[0]) - eps, "alpha": float(xi[0]), "CL": float(CL), "CD": float(CD)})
             record |= {"alpha": float(xi[0]) - eps, "CL": CL * c + CD * s, "CD": CD * c - CL * s, "eps": 0.0}
@@ -170,12 +203,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs=2, default=[500, 940], metavar=("CL", "CD"),
                     help="neurons of the CL and CD networks")
     ap.add_argument("--validation", type=float, default=0.25, help="validation fraction")
+    ap.add_argument("--ideal", metavar="HOSTS", help="train on the simulated rig's truth instead of the readings "
+                    "(the plant and eps_true of this hosts file; a run directory only)")
     ap.add_argument("--seed", type=int, default=0, help="model, buffer folds and search")
     ap.add_argument("--json", action="store_true", help="one JSON object")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     try:
         src = read_run(args.source) if args.source.is_dir() else read_recording(args.source)
+        if args.ideal:
+            src = ideal(src, args.ideal)
     except (OSError, ValueError, KeyError) as exc:
         print(f"error: {args.source}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
@@ -195,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     rho = args.rho or src.rho or RHO_DEFAULT
     if preset is not None:
         against_truth(optima, src.domain, preset, V, rho)
-    report = {"source": str(args.source), "samples": len(src.x), "counts": src.counts, "sizes": args.sizes,
+    report = {"source": str(args.source), "ideal": args.ideal, "samples": len(src.x), "counts": src.counts,
+              "sizes": args.sizes,
               "seed": args.seed, "validation_fraction": args.validation, "final": last, "nrmse_val_pct": nrmse,
               "optima": optima, "truth": None if preset is None else {"preset": preset, "V": V, "rho": rho},
               "history": history, "wall_s": round(time.perf_counter() - t0, 2)}
