@@ -7,7 +7,9 @@
 No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical` preset, V 15 m/s, rho
 1.225) plus Gaussian scatter of the balance average stands for the measurement: by default the scatter
 of an --average-s average of the rig's balance (processes/balance/noise.py: sigma_CL 0.006, sigma_CD
-0.0012 at 8 s, the full protocol's; 0.004 and 0.0008 at the paper's 40 s), or --noise-cl/--noise-cd. Per seed: a jig sweep of --jig points
+0.0012 at 8 s, the full protocol's; 0.004 and 0.0008 at the paper's 40 s), or --noise-cl/--noise-cd,
+drawn in the balance's normal and axial axes and turned into the wind's by alpha as the rig's reduction
+turns its forces (--wind-axes-noise: added to CL and CD as they are). Per seed: a jig sweep of --jig points
 over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
 does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
 --paper-model: the networks alone); then --iterations optimisation samples at --clt, each the search's optimum on
@@ -40,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from processes.balance import PROCESS as Balance  # noqa: E402
+from processes.balance.frame import to_wind  # noqa: E402
 from processes.balance.noise import average_std  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
 from processes.optimiser.offline import (  # noqa: E402
@@ -66,10 +69,16 @@ def say(msg: str) -> None:
 
 
 class Rig:
-    """The plant as the experiment sees it: (alpha, u) -> noisy [CL, CD]; the truth is kept aside."""
+    """The plant as the experiment sees it: (alpha, u) -> noisy [CL, CD]; the truth is kept aside.
 
-    def __init__(self, plant: Plant, domain: Domain, noise: tuple[float, float], seed: int) -> None:
-        self.plant, self.domain, self.noise = plant, domain, np.array(noise)
+    noise (sigma_CL, sigma_CD) is the scatter of the balance's normal and axial channels (over q∞S); with
+    balance_axes it is drawn in the balance's axes and turned into the wind's by alpha, as the reduction
+    does the forces (processes/balance/frame.py), so that away from alpha 0 the lift channel's larger
+    scatter leaks into CD; else it is added to CL and CD as it is."""
+
+    def __init__(self, plant: Plant, domain: Domain, noise: tuple[float, float], seed: int,
+                 balance_axes: bool = True) -> None:
+        self.plant, self.domain, self.noise, self.balance_axes = plant, domain, np.array(noise), balance_axes
         self.rng = np.random.default_rng(seed)
 
     def truth(self, x: np.ndarray) -> np.ndarray | None:
@@ -81,7 +90,12 @@ class Rig:
 
     def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         y = self.truth(x)
-        return None if y is None else (y + self.rng.normal(0.0, self.noise), y)
+        if y is None:
+            return None
+        n_cl, n_cd = self.rng.normal(0.0, self.noise)
+        if self.balance_axes:  # (n_cd, n_cl) are the axial and normal channels': into the wind's axes
+            n_cl, n_cd = to_wind(n_cd, n_cl, float(x[0]))
+        return y + np.array([n_cl, n_cd]), y
 
 
 def average_scatter(T: float) -> tuple[float, float]:
@@ -99,7 +113,7 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
 
 def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict,
              references: dict[float, dict]) -> dict:
-    rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed)
+    rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed, balance_axes=not a.wind_axes_noise)
     trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {"width": a.width}))
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
     for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
@@ -158,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the balance average whose scatter the samples get (the rig's default balance noise)")
     ap.add_argument("--noise-cl", type=float, help="sigma_CL instead of --average-s's")
     ap.add_argument("--noise-cd", type=float, help="sigma_CD instead of --average-s's")
+    ap.add_argument("--wind-axes-noise", action="store_true",
+                    help="add the scatter to CL and CD as it is, not in the balance's axes turned by alpha")
     ap.add_argument("--paper-model", action="store_true",
                     help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
     ap.add_argument("--width", type=float, default=WIDTH,
