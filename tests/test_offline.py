@@ -11,9 +11,9 @@ from dsim.spec import Var
 from processes.optimiser.domain import Domain
 from processes.optimiser.offline import Trainer, physical_predict, predict_optima, replay_training
 from processes.optimiser.wander import wander
+from processes.windtunnel.plant import Plant
 from tools.bench_optimiser import plant_samples
 from tools.predict_offline import main as predict_offline
-from processes.windtunnel.plant import Plant
 from tools.predict_offline import ideal, read_recording, read_run, write_run
 
 from .conftest import wait_for
@@ -118,7 +118,7 @@ def test_ideal_swaps_the_readings_for_the_rigs_truth_at_the_true_angle(tmp_path,
     write_run(tmp_path, x, noisy, phases, DOMAIN, eps=1.5)  # the run's estimate: 0.1 deg off
     src = read_run(tmp_path)
     assert np.allclose(src.psi, src.x[:, 0] - 1.5)
-    truth = ideal(src, "hosts.yaml")
+    truth = ideal(src, "hosts.yaml", src.V, src.rho)
     # the plant at psi + 1.6 with each commanded shape: the readings are gone, the inputs stay as recorded
     want = [(lambda a: [a.CL, a.CD])(Plant(preset="physical").evaluate(psi + 1.6, DOMAIN.z(xi), 15.0, 1.225))
             for xi, psi in zip(src.x, src.psi)]

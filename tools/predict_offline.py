@@ -112,19 +112,18 @@ def read_run(path: Path) -> Source:
     return Source(np.array(x, float), np.array(y, float), domain, counts, V, rho, np.array(psi, float))
 
 
-def ideal(src: Source, hosts: str) -> Source:
+def ideal(src: Source, hosts: str, V: float, rho: float) -> Source:
     """The same samples with the simulated rig's truth for their readings: the plant of the hosts file at the
-    true angle (psi + its eps_true) and the commanded shape, at the samples' mean V and rho. Training on it
+    true angle (psi + its eps_true) and the commanded shape, at V and rho (the comparison's). Training on it
     shows what the balance's errors and the misalignment estimate cost the prediction. Samples where the
     plant has no solution (past stall) are dropped."""
-    from tools.compare_truth import sim_truth  # a tool's helper: reads the hosts file's hidden parameters
+    from tools.compare_truth import sim_truth  # here: that tool imports the report, matplotlib (0.7 s)
     if src.psi is None:
         raise ValueError("--ideal needs a run directory (a recording has no table angles)")
     found = sim_truth(hosts)
     if found is None:
         raise ValueError(f"{hosts}: not a simulated rig (no windtunnel, or a real turntable)")
     plant, eps_true = found
-    V, rho = src.V or V_DEFAULT, src.rho or RHO_DEFAULT
     keep, y = [], []
     for i, (x, psi) in enumerate(zip(src.x, src.psi)):
         try:
@@ -211,8 +210,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         src = read_run(args.source) if args.source.is_dir() else read_recording(args.source)
+        V = args.V or src.V or V_DEFAULT
+        rho = args.rho or src.rho or RHO_DEFAULT
         if args.ideal:
-            src = ideal(src, args.ideal)
+            src = ideal(src, args.ideal, V, rho)
     except (OSError, ValueError, KeyError) as exc:
         print(f"error: {args.source}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
@@ -228,8 +229,6 @@ def main(argv: list[str] | None = None) -> int:
     say(f"trained {len(history)} iterations: validation RMSE {last['rmse_val']} (NRMSE {nrmse} %); searching")
     optima = predict_optima(model, src.domain, args.CLt, args.seed)
     preset = args.preset or (DEFAULT_PRESET if args.truth else None)
-    V = args.V or src.V or V_DEFAULT
-    rho = args.rho or src.rho or RHO_DEFAULT
     if preset is not None:
         against_truth(optima, src.domain, preset, V, rho)
     report = {"source": str(args.source), "ideal": args.ideal, "samples": len(src.x), "counts": src.counts,

@@ -27,7 +27,6 @@
 #include <immintrin.h>
 #endif
 
-
 static int use_avx2;
 
 #ifdef HAVE_AVX2_PATH
@@ -102,10 +101,6 @@ static inline AVX2 double hsum(__m256d v) {
     return _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)));
 }
 
-/* out = exp(xa @ coef) @ wt.T in three short loops per point over a row of N exponents (row: N doubles, in
- * L1): the exponents, their exp, the weighted sums. Each loop's iterations are independent and small, so the
- * CPU overlaps many of them and hides the latency of their FMA chains, which one fused loop body of ~100
- * instructions could not (it ran 1.5x slower) */
 /* row[0..full) = exponents of the neurons at point x (k coordinates): always inlined, so that a call with a
  * constant k unrolls the inner loop and (row not aliasing x) broadcasts x into registers once, not once per
  * four neurons */
@@ -120,6 +115,10 @@ static inline __attribute__((always_inline)) AVX2 void row_exponents(const doubl
     }
 }
 
+/* out = exp(xa @ coef) @ wt.T in three short loops per point over a row of N exponents (row: N doubles, in
+ * L1): the exponents, their exp, the weighted sums. Each loop's iterations are independent and small, so the
+ * CPU overlaps many of them and hides the latency of their FMA chains, which one fused loop body of ~100
+ * instructions could not (it ran 1.5x slower) */
 static AVX2 void gauss_sum_avx2(const double *xa, const double *coef, const double *wt, double *out,
                                 npy_intp n, npy_intp k, npy_intp N, npy_intp m, double *row) {
     npy_intp full = N - N % 4;

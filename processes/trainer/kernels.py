@@ -3,7 +3,7 @@
 numpy vectorises float64 exp only with AVX-512; on an AVX2-only CPU it calls libm once per value (~10 ns
 here), and the 216k exps of 150 points x 1440 neurons were 80 % of a prediction and half of a training
 iteration. The C versions evaluate four values at a time with AVX2 and FMA (within 1 ulp of libm's exp,
-tests/test_rbf.py). The numpy functions below are the reference each C one is tested against.
+tests/test_kernels.py). np.exp and numpy_gauss_sum are the references the C ones are tested against.
 DSIM_PURE_PYTHON=1 (as for dsim's wire) or a build without a C compiler uses them.
 """
 
@@ -12,10 +12,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-
-
-def numpy_exp(a: np.ndarray) -> np.ndarray:
-    return np.exp(a)
 
 
 def numpy_gauss_sum(xa: np.ndarray, coef: np.ndarray, wt: np.ndarray) -> np.ndarray:
@@ -46,5 +42,5 @@ except ImportError:
     _gauss = None
 
 SIMD = "numpy" if _gauss is None else _gauss.simd()  # which exp runs: "avx2", "libm" (C, one at a time) or "numpy"
-exp = numpy_exp if _gauss is None else _c_exp  # np.exp of a float64 array, as a new array
+exp = np.exp if _gauss is None else _c_exp  # np.exp of a float64 array, as a new array
 gauss_sum = numpy_gauss_sum if _gauss is None else _c_gauss_sum
