@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import threading
+
 import numpy as np
 import pytest
 
@@ -79,3 +82,82 @@ def test_gauss_sum_refuses_what_does_not_fit_naming_it():
         _gauss.exp(np.zeros(3, dtype=np.int64))
     with pytest.raises(TypeError, match="takes 4 arguments"):
         _gauss.gauss_sum(xa, coef, wt)
+
+
+@pytest.mark.parametrize(("threads", "n"), [(2, 150), (3, 200), (2, 127), (8, 130)])
+def test_gauss_sum_split_between_threads_gives_what_one_thread_does(monkeypatch, threads, n):
+    if kernels._gauss is None:
+        pytest.skip("DSIM_PURE_PYTHON is set: numpy's gauss_sum, in one thread")
+    rng = np.random.default_rng(n)
+    xa, coef, wt = rng.uniform(-1, 1, (n, 8)), rng.normal(0.0, 1.0, (8, 1441)), rng.normal(0.0, 1.0, (2, 1441))
+    monkeypatch.setattr(kernels, "THREADS", 1)
+    alone = kernels.gauss_sum(xa, coef, wt)
+    monkeypatch.setattr(kernels, "THREADS", threads)
+    monkeypatch.setattr(kernels, "_pools", {})
+    parts, c_gauss_sum = [], _gauss.gauss_sum
+
+    def recorded(xa, *args):
+        parts.append((threading.current_thread().name, len(xa)))
+        c_gauss_sum(xa, *args)
+
+    monkeypatch.setattr(_gauss, "gauss_sum", recorded)
+    split = kernels.gauss_sum(xa, coef, wt)
+    np.testing.assert_array_equal(split, alone)  # every point's sums are computed as they were, by whichever thread
+    want = min(threads, n // kernels.SPLIT_ROWS)
+    assert len(parts) == want and sum(k for _, k in parts) == n and min(k for _, k in parts) >= kernels.SPLIT_ROWS
+    assert sum(name.startswith("gauss_sum") for name, _ in parts) == want - 1  # the others ran on the helpers
+
+
+def polynomial_cases():
+    """(a, u, F, c): random points, trend_features or drag_features F of them, coefficients c (p, m)."""
+    from processes.trainer.rbf import drag_features, trend_features
+    rng = np.random.default_rng(4)
+    for dim in (6, 3, 1):
+        x = rng.uniform(-1, 1, (11, dim))
+        F = trend_features(x)
+        lift = rng.uniform(-1, 1.2, 11)
+        G = drag_features(F, lift)
+        yield x[:, 0], x[:, 1:], F, rng.normal(0.0, 1.0, (F.shape[1], 2))
+        yield lift, x[:, 1:], G, rng.normal(0.0, 1.0, (G.shape[1], 1))
+
+
+@pytest.mark.parametrize("case", list(polynomial_cases()), ids=lambda c: f"q{c[1].shape[1]}-p{c[2].shape[1]}")
+def test_polynomial_is_the_trend_features_product_without_building_them(case):
+    from processes.trainer.rbf import polynomial_factors
+    a, u, F, c = case
+    P, M = polynomial_factors(c, u.shape[1])
+    want = F @ c
+    scale = np.abs(F) @ np.abs(c)
+    for fn in (kernels.polynomial, kernels.numpy_polynomial):
+        got = fn(a, u, P, M)
+        assert got.shape == want.shape
+        assert np.all(np.abs(got - want) <= 1e-14 * scale)
+
+
+def test_polynomial_takes_strided_rows_and_refuses_what_does_not_fit_naming_it():
+    rng = np.random.default_rng(5)
+    x, P, M = rng.uniform(-1, 1, (6, 4)), rng.normal(0.0, 1.0, (8, 2)), rng.normal(0.0, 1.0, (12, 3, 2))
+    out = np.empty((6, 2))
+    _gauss.polynomial(x[:, 0], x[:, 1:], P, M, out)  # a column and the rows' tails, as the trend passes them
+    np.testing.assert_allclose(out, kernels.numpy_polynomial(x[:, 0].copy(), x[:, 1:].copy(), P, M), rtol=1e-13)
+    with pytest.raises(TypeError, match="u must be a float64 array of 2 dimensions, its rows contiguous"):
+        _gauss.polynomial(x[:, 0], x[:, ::-1][:, :3].T.copy().T, P, M, out)
+    with pytest.raises(TypeError, match="a must be a float64 array of 1 dimension"):
+        _gauss.polynomial(x[:, :1], x[:, 1:], P, M, out)
+    with pytest.raises(TypeError, match="M must be a C-contiguous float64 array of 3 dimensions"):
+        _gauss.polynomial(x[:, 0], x[:, 1:], P, M[:, :, :1], out)
+    with pytest.raises(ValueError, match=r"M \(12, 3, 1\), out \(6, 2\) do not fit"):
+        _gauss.polynomial(x[:, 0], x[:, 1:], P, np.zeros((12, 3, 1)), out)
+    with pytest.raises(TypeError, match="takes 5 arguments"):
+        _gauss.polynomial(x[:, 0], x[:, 1:], P, M)
+
+
+def test_the_kernel_threads_come_from_the_environment_or_the_cores(monkeypatch):
+    monkeypatch.setenv("DSIM_KERNEL_THREADS", "3")
+    assert kernels._threads() == 3
+    monkeypatch.delenv("DSIM_KERNEL_THREADS")
+    assert kernels._threads() == len(os.sched_getaffinity(0))
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("DSIM_KERNEL_THREADS", bad)
+        with pytest.raises(ValueError, match=f"DSIM_KERNEL_THREADS='{bad}': must be a whole number >= 1"):
+            kernels._threads()

@@ -19,7 +19,8 @@ does (processes/optimiser/offline.py: one iteration per sample). Measured, media
   variant (constraint="penalty") for comparison.
 --write-run DIR writes the same samples as an optimiser run directory (tools/predict_offline.py reads it).
 Prints one JSON object (indented without --json): figures, targets, pass flags, wall time, and which exp the
-networks ran (`exp`: processes/trainer/kernels.py's SIMD); progress on stderr.
+networks ran (`exp`: processes/trainer/kernels.py's SIMD) in how many threads (`threads`: its THREADS,
+DSIM_KERNEL_THREADS=1 for one); progress on stderr.
 """
 
 from __future__ import annotations
@@ -185,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
               "search_converged": searches["all"]["stop"] == {"tol": len(pooled)},
               "train_median": train["median"] <= TARGETS["train_median_s"],
               "predict_median": predict_ms["median"] <= TARGETS["predict_median_ms"]}
-    report = {"seed": args.seed, "repeats": args.repeats, "exp": kernels.SIMD, "data": data, "search": searches, "train_s": train,
+    report = {"seed": args.seed, "repeats": args.repeats, "exp": kernels.SIMD, "threads": kernels.THREADS, "data": data,
+              "search": searches, "train_s": train,
               "predict_ms": predict_ms, "quality": quality, "targets": TARGETS, "paper": PAPER,
               "pass": passed, "all_pass": all(passed.values()), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))

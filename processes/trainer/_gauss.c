@@ -14,6 +14,11 @@
  * overflow or are subnormal come out as libm's (inf, subnormal, 0). Accuracy: within 1 ulp of libm's exp
  * (tests/test_kernels.py); NaN gives NaN. Without AVX2 (or after simd(False)) both functions use libm's exp.
  * Neither touches a Python object between its checks and its return, so both release the GIL.
+ *
+ * polynomial(a, u, P, M, out) is rbf.polynomial, the trend: out[i] = sum_k P[k] a_i^k + sum_r a_i^r Z_i M[:, r]
+ * with Z_i = [u_i, u_i u_i^T flattened], for a (n,), u (n, q) (rows may be strided, as x[:, 1:] is), P (K, m),
+ * M (q + q^2, 3, m), out (n, m); Horner's scheme in a, per point. numpy spent ~100 us on the ~30 small array
+ * operations of one prediction's trend; this is a few us.
  */
 #define PY_SSIZE_T_CLEAN
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
@@ -168,6 +173,30 @@ static void gauss_sum_libm(const double *xa, const double *coef, const double *w
     }
 }
 
+static void polynomial_rows(const double *a, npy_intp sa, const double *u, npy_intp su, npy_intp q, const double *P,
+                            npy_intp K, const double *M, npy_intp m, double *out, npy_intp n, double *Z) {
+    npy_intp nz = q + q * q;
+    for (npy_intp i = 0; i < n; i++) {
+        const double x = a[i * sa], *ui = u + i * su;
+        for (npy_intp d = 0; d < q; d++) {
+            Z[d] = ui[d];
+            for (npy_intp e = 0; e < q; e++) Z[q + d * q + e] = ui[d] * ui[e];
+        }
+        for (npy_intp o = 0; o < m; o++) {
+            double y = 0.0, r0 = 0.0, r1 = 0.0, r2 = 0.0;
+            /* plain products and sums: fma() is a call into libm where the build does not target FMA */
+            for (npy_intp k = K - 1; k >= 0; k--) y = y * x + P[k * m + o];
+            for (npy_intp z = 0; z < nz; z++) {
+                const double *mz = M + z * 3 * m + o;
+                r0 += Z[z] * mz[0];
+                r1 += Z[z] * mz[m];
+                r2 += Z[z] * mz[2 * m];
+            }
+            out[i * m + o] = y + r0 + x * (r1 + x * r2);
+        }
+    }
+}
+
 /* a C-contiguous float64 ndarray of ndim dimensions (any if ndim < 0), writable if asked; else a TypeError
  * naming the argument */
 static PyArrayObject *as_array(PyObject *obj, const char *name, int ndim, int writable) {
@@ -178,8 +207,10 @@ static PyArrayObject *as_array(PyObject *obj, const char *name, int ndim, int wr
     PyArrayObject *a = (PyArrayObject *)obj;
     if (PyArray_TYPE(a) != NPY_FLOAT64 || !PyArray_IS_C_CONTIGUOUS(a) || (ndim >= 0 && PyArray_NDIM(a) != ndim) ||
         (writable && !PyArray_ISWRITEABLE(a))) {
+        char dims[32] = "";
+        if (ndim >= 0) snprintf(dims, sizeof dims, " of %d dimension%s", ndim, ndim == 1 ? "" : "s");
         PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s float64 array%s", name,
-                     writable ? ", writable" : "", ndim == 2 ? " of 2 dimensions" : "");
+                     writable ? ", writable" : "", dims);
         return NULL;
     }
     return a;
@@ -235,6 +266,49 @@ static PyObject *py_gauss_sum(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_RETURN_NONE;
 }
 
+/* a float64 ndarray of ndim dimensions whose last axis is contiguous (a 1-D one may have any stride); else a
+ * TypeError naming the argument */
+static PyArrayObject *as_rows(PyObject *obj, const char *name, int ndim) {
+    PyArrayObject *a = (PyArrayObject *)obj;
+    if (!PyArray_Check(obj) || PyArray_TYPE(a) != NPY_FLOAT64 || PyArray_NDIM(a) != ndim || !PyArray_ISALIGNED(a) ||
+        PyArray_STRIDE(a, 0) % 8 != 0 || (ndim == 2 && PyArray_DIM(a, 1) > 1 && PyArray_STRIDE(a, 1) != 8)) {
+        PyErr_Format(PyExc_TypeError, "%s must be a float64 array of %d dimension%s%s", name, ndim, ndim > 1 ? "s" : "",
+                     ndim > 1 ? ", its rows contiguous" : "");
+        return NULL;
+    }
+    return a;
+}
+
+static PyObject *py_polynomial(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "polynomial(a, u, P, M, out) takes 5 arguments");
+        return NULL;
+    }
+    PyArrayObject *a = as_rows(args[0], "a", 1), *u = a ? as_rows(args[1], "u", 2) : NULL;
+    PyArrayObject *P = u ? as_array(args[2], "P", 2, 0) : NULL, *M = P ? as_array(args[3], "M", 3, 0) : NULL;
+    PyArrayObject *out = M ? as_array(args[4], "out", 2, 1) : NULL;
+    if (out == NULL) return NULL;
+    npy_intp n = PyArray_DIM(a, 0), q = PyArray_DIM(u, 1), K = PyArray_DIM(P, 0), m = PyArray_DIM(P, 1);
+    if (PyArray_DIM(u, 0) != n || PyArray_DIM(M, 0) != q + q * q || PyArray_DIM(M, 1) != 3 || PyArray_DIM(M, 2) != m ||
+        PyArray_DIM(out, 0) != n || PyArray_DIM(out, 1) != m) {
+        PyErr_Format(PyExc_ValueError, "polynomial: a (%zd,), u (%zd, %zd), P (%zd, %zd), M (%zd, %zd, %zd), out (%zd, %zd) "
+                     "do not fit a (n,), u (n, q), P (K, m), M (q + q^2, 3, m), out (n, m)", (Py_ssize_t)n,
+                     (Py_ssize_t)PyArray_DIM(u, 0), (Py_ssize_t)q, (Py_ssize_t)K, (Py_ssize_t)m,
+                     (Py_ssize_t)PyArray_DIM(M, 0), (Py_ssize_t)PyArray_DIM(M, 1), (Py_ssize_t)PyArray_DIM(M, 2),
+                     (Py_ssize_t)PyArray_DIM(out, 0), (Py_ssize_t)PyArray_DIM(out, 1));
+        return NULL;
+    }
+    double *Z = PyMem_RawMalloc((size_t)(q + q * q > 0 ? q + q * q : 1) * sizeof(double));
+    if (Z == NULL) return PyErr_NoMemory();
+    Py_BEGIN_ALLOW_THREADS
+    polynomial_rows(PyArray_DATA(a), PyArray_STRIDE(a, 0) / 8, PyArray_DATA(u), PyArray_STRIDE(u, 0) / 8, q,
+                    PyArray_DATA(P), K, PyArray_DATA(M), m, PyArray_DATA(out), n, Z);
+    Py_END_ALLOW_THREADS
+    PyMem_RawFree(Z);
+    Py_RETURN_NONE;
+}
+
 static int cpu_has_avx2(void) {
 #ifdef HAVE_AVX2_PATH
     __builtin_cpu_init();
@@ -262,6 +336,8 @@ static PyMethodDef methods[] = {
     {"exp", py_exp, METH_O, "exp(a): np.exp(a, out=a) of a C-contiguous float64 array"},
     {"gauss_sum", (PyCFunction)(void (*)(void))py_gauss_sum, METH_FASTCALL,
      "gauss_sum(xa, coef, wt, out): out = exp(xa @ coef) @ wt.T, without the intermediate"},
+    {"polynomial", (PyCFunction)(void (*)(void))py_polynomial, METH_FASTCALL,
+     "polynomial(a, u, P, M, out): rbf.polynomial of a (n,) and u (n, q), into out (n, m)"},
     {"simd", (PyCFunction)(void (*)(void))py_simd, METH_FASTCALL,
      "simd([on]) -> 'avx2' (four values at a time) or 'libm' (one); on: use AVX2 if the CPU has it, or not"},
     {NULL, NULL, 0, NULL},

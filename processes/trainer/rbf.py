@@ -33,7 +33,9 @@ neurons, CD: 940, paper §VI-B). Choices:
 - Both networks are stored stacked (neurons of output m contiguous, `owner` maps neuron → output),
   so prediction and training take one fused pass: one matrix product for all squared distances,
   one exp, one product with the block weight matrix (n_neurons, n_out). A prediction does all three
-  per point in C, without the (n, n_neurons) intermediate (kernels.gauss_sum).
+  per point in C, without the (n, n_neurons) intermediate, its points split between the cores
+  (kernels.gauss_sum), and evaluates the trend from its coefficients regrouped by the powers of the
+  first input (polynomial_factors, kernels.polynomial) instead of building its features.
 - Adagrad's accumulator G is kept across `train` calls, so the effective lr diminishes over the
   experiment as in the paper. Each call shuffles with a Generator seeded by (seed, call index): the
   whole state is arrays plus two integers, which `to_arrays` / `from_arrays` round-trip exactly.
@@ -97,6 +99,22 @@ def _shape_inputs(F: np.ndarray) -> int:
 
 
 _HIGH_POWERS = np.arange(5, 8)
+
+
+def polynomial_factors(c: np.ndarray, q: int) -> tuple[np.ndarray, np.ndarray]:
+    """(P, M) for kernels.polynomial from coefficients c (p, m) on trend_features (p = 5 + 3 q + q (q + 1) / 2)
+    or drag_features (p = 5 + 3 q + q (q + 1) + 3) of q shape inputs, so that it gives F @ c without building
+    F: P (K, m) weighs a⁰ … a^(K-1); M (q + q², 3, m) weighs [u, u_i u_j for all i, j] times a⁰, a¹, a²,
+    each pair i <= j at row q + i q + j."""
+    i, j = _pairs(q)
+    pairs, high = len(i), c.shape[0] > 5 + 3 * q + len(i)
+    P = np.vstack([c[:5], c[5 + 3 * q + pairs:5 + 3 * q + pairs + len(_HIGH_POWERS)]]) if high else c[:5]
+    M = np.zeros((q + q * q, 3, c.shape[1]))
+    M[:q] = c[5:5 + 3 * q].reshape(3, q, c.shape[1]).transpose(1, 0, 2)  # u, a u, a² u
+    M[q + i * q + j, 0] = c[5 + 3 * q:5 + 3 * q + pairs]  # u_i u_j
+    if high:
+        M[q + i * q + j, 1] = c[len(c) - pairs:]  # a u_i u_j
+    return np.ascontiguousarray(P), M
 
 
 @cache
@@ -183,6 +201,7 @@ class OnboardModel:
         self.y_mean = np.zeros(self.n_out)
         self.y_scale = np.ones(self.n_out)
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # see `_evaluator`
+        self._trend_cache: tuple | None = None  # see `_trend_factors`
         rng = np.random.default_rng(self.seed)
         mu, s, _, _ = self._split(self._theta)
         for start, stop in self._blocks():
@@ -220,13 +239,26 @@ class OnboardModel:
 
     def _trend(self, x: np.ndarray) -> np.ndarray:
         """(n, n_out) trend at x (n, dim): the first output's on x, the others' on (its value, u)."""
-        F = trend_features(x)
-        on_x = self._on_x
-        y = np.empty((len(F), self.n_out))
-        y[:, :on_x] = F @ self.trend[:self._n_lift, :on_x]
-        if self.n_out > on_x:
-            y[:, on_x:] = drag_features(F, F @ self._lift_coef()) @ self.trend[:, on_x:]
+        by_lift, by_x = self._trend_factors()
+        u, on_x = x[:, 1:], self._on_x
+        y = np.empty((len(x), self.n_out))
+        first = kernels.polynomial(x[:, 0], u, *by_x)  # the outputs on x, then the others' lift input
+        y[:, :on_x] = first[:, :on_x]
+        if by_lift is not None:
+            y[:, on_x:] = kernels.polynomial(first[:, -1], u, *by_lift)
         return y
+
+    def _trend_factors(self) -> tuple[tuple[np.ndarray, np.ndarray] | None, tuple[np.ndarray, np.ndarray]]:
+        """`polynomial_factors` of the outputs on the lift (None if none) and of those on x (the lift's,
+        then the lift input of the others): parameters only, so cached until train / from_arrays."""
+        if self._trend_cache is None:
+            q, on_x = self.dim - 1, self._on_x
+            c = self.trend[:self._n_lift, :on_x]
+            if self.n_out > on_x:
+                c = np.column_stack([c, self._lift_coef()])
+            by_lift = polynomial_factors(self.trend[:, on_x:], q) if self.n_out > on_x else None
+            self._trend_cache = (by_lift, polynomial_factors(c, q))
+        return self._trend_cache
 
     @property
     def _on_x(self) -> int:
@@ -265,6 +297,7 @@ class OnboardModel:
             if self.n_out > on_x:
                 G = drag_features(F, F @ self._lift_coef())
                 self.trend[:, on_x:] = evidence_ridge(G, y[:, on_x:], drag_groups(self.dim - 1))
+            self._trend_cache = None  # `_targets` below evaluates the new trend
         t = self._targets(x, y)
         rng = np.random.default_rng((self.seed, self.calls))
         for _ in range(epochs):
@@ -361,7 +394,9 @@ class OnboardModel:
         """
         if self._cache is None:
             bias = self._split(self._theta)[3]
-            self._cache = (self._coefficients(), np.ascontiguousarray((self._block_weights() * self.y_scale).T),
+            # C-contiguous, as gauss_sum takes them: a copy per prediction otherwise
+            self._cache = (np.ascontiguousarray(self._coefficients()),
+                           np.ascontiguousarray((self._block_weights() * self.y_scale).T),
                            bias * self.y_scale + self.y_mean)
         return self._cache
 
