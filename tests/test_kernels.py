@@ -161,3 +161,14 @@ def test_the_kernel_threads_come_from_the_environment_or_the_cores(monkeypatch):
         monkeypatch.setenv("DSIM_KERNEL_THREADS", bad)
         with pytest.raises(ValueError, match=f"DSIM_KERNEL_THREADS='{bad}': must be a whole number >= 1"):
             kernels._threads()
+
+
+def test_a_model_predicts_the_same_from_points_in_any_memory_order():
+    from processes.trainer.rbf import OnboardModel
+    rng = np.random.default_rng(6)
+    model = OnboardModel((20, 30), seed=2, trend=True)
+    x = rng.uniform(-1, 1, (40, 6))
+    model.train(np.asfortranarray(x), np.column_stack([x[:, 0], x[:, 1] ** 2]))  # the trend's targets too
+    xq = rng.uniform(-1, 1, (9, 6))
+    np.testing.assert_array_equal(model.predict(np.asfortranarray(xq)), model.predict(xq))
+    np.testing.assert_array_equal(model.predict(xq.astype(np.float32)), model.predict(xq.astype(np.float32).astype(float)))

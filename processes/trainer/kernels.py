@@ -77,6 +77,9 @@ def _pool() -> ThreadPoolExecutor:
 
 
 def _c_polynomial(a: np.ndarray, u: np.ndarray, P: np.ndarray, M: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if u.dtype != np.float64 or (u.ndim == 2 and u.shape[1] > 1 and u.strides[1] != u.itemsize):
+        u = np.ascontiguousarray(u, dtype=float)  # the C loop takes strided rows (x[:, 1:]), not strided columns
     out = np.empty((len(a), P.shape[1]))
     _gauss.polynomial(a, u, P, M, out)
     return out
