@@ -10,6 +10,7 @@ import pytest
 from dsim.spec import Var
 from processes.optimiser.domain import Domain
 from processes.optimiser.offline import Trainer, physical_predict, predict_optima, replay_training
+from processes.optimiser.reduction import coefficients
 from processes.optimiser.wander import wander
 from processes.windtunnel.plant import Plant
 from tools.bench_optimiser import plant_samples
@@ -95,6 +96,41 @@ def test_a_run_directory_teaches_the_re_reduced_baseline_then_wandering_and_opti
     out = json.loads(capsys.readouterr().out)
     assert out["samples"] == 27 and len(out["history"]) == 27 - 10 + 1 and out["truth"] is None
     assert len(out["optima"]) == 1 and out["optima"][0]["feasible"] and "truth" not in out["optima"][0]
+
+
+def test_a_run_directorys_readings_are_reduced_again_with_the_drift_through_all_of_its_zeros(tmp_path):
+    """Online the optimiser knew only the zeros before a sample; read_run fits the drift to all of them."""
+    drift = np.array([1e-3, 2e-3, 0.0])  # N/s, linear: the line through the zeros is exact
+    zeros = [{"zero": k + 1, "t": t, "F": (drift * t).tolist()} for k, t in enumerate((0.0, 100.0, 200.0))]
+    eps, q, area = 1.5, 137.0, 0.54
+    rng = np.random.default_rng(3)
+    records, truth = [], []
+    for i, (phase, psi, t) in enumerate([("baseline", -4.0, 10.0), ("baseline", 2.0, 20.0), ("wandering", 1.0, 90.0),
+                                         ("wandering", 3.0, 150.0), ("optimisation", 2.5, 190.0)]):
+        alpha = psi + eps
+        F_true = np.array([rng.uniform(-3, 3), rng.uniform(10, 50), 0.1])
+        truth.append(coefficients(F_true[0], F_true[1], alpha, q, area))
+        F_zero = np.zeros(3)  # what the optimiser subtracted: nothing, so the drift is in its CL, CD
+        F = F_true + drift * t - F_zero
+        CL, CD = coefficients(F[0], F[1], psi if phase == "baseline" else alpha, q, area)
+        records.append({"i": i, "phase": phase, "psi": psi, "alpha": psi if phase == "baseline" else alpha,
+                        "u_cmd": [0.0] * 5, "CL": float(CL), "CD": float(CD), "F": F.tolist(), "F_zero": F_zero.tolist(),
+                        "t_average": t, "q": q, "V": 15.0, "rho": 1.225})
+    (tmp_path / "samples.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    (tmp_path / "zeros.jsonl").write_text("".join(json.dumps(z) + "\n" for z in zeros))
+    online = [{"psi": r["psi"], "alpha": r["psi"] + eps, "CL": 0.0, "CD": 0.0} for r in records[:2]]
+    (tmp_path / "baseline.json").write_text(json.dumps({"eps": eps, "points": online}))
+    (tmp_path / "run.json").write_text(json.dumps({"domain": {"alpha": [-6.0, 8.0], "u": [-10.0, 10.0], "q": 5,
+                                                              "z_max": 10.0}, "area_m2": area}))
+    src = read_run(tmp_path)
+    assert src.counts["re-zeroed"] == 5
+    np.testing.assert_allclose(src.y, np.array(truth), atol=1e-12)
+    np.testing.assert_allclose(src.x[:, 0], [r["psi"] + eps for r in records])
+    as_recorded = read_run(tmp_path, zeros="online")
+    assert "re-zeroed" not in as_recorded.counts
+    np.testing.assert_allclose(as_recorded.y, [[0.0, 0.0]] * 2 + [[r["CL"], r["CD"]] for r in records[2:]])
+    with pytest.raises(ValueError, match="zeros must be 'all' or 'online', got 'some'"):
+        read_run(tmp_path, zeros="some")
 
 
 def test_plant_data_is_compared_with_the_true_optimum(tmp_path, capsys):

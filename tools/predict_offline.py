@@ -13,7 +13,8 @@ optimiser's search runs on the trained model for each CLt. SOURCE is
   samples.jsonl (alpha, u_cmd, CL, CD), after the baseline points of its baseline.json that lie inside
   the domain. The baseline lines of samples.jsonl were reduced before the misalignment was known
   (eps = 0): baseline.json holds them reduced again with the estimate, as the trainer was taught them.
-  The domain comes from run.json.
+  The domain comes from run.json. Where the run took wind-off zeros (zeros.jsonl), every reading is
+  reduced again with the balance's drift through all of them (`rezero`; --zeros online: as recorded).
 With data from the simulated rig (--truth, or any --preset), each prediction is compared with the
 plant's true optimum at that CLt (processes/windtunnel/optimum.py, as tools/reference_optimum.py): the
 true CD of the predicted shape (the plant trimmed to CLt with the predicted z) against the optimum's,
@@ -45,6 +46,7 @@ sys.path.insert(0, str(ROOT))
 from dsim.recording import Recording  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
 from processes.optimiser.offline import PAPER_MODEL, predict_optima, replay_training  # noqa: E402
+from processes.optimiser.reduction import AREA_M2, ZeroDrift, coefficients  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import DEFAULT_PRESET, PRESETS, Plant, TrimError  # noqa: E402
@@ -89,15 +91,28 @@ def read_recording(path: Path) -> Source:
     return Source(v[:, :-2], v[:, -2:], domain, {SAMPLE_CHANNEL: len(v)}, V, rho)
 
 
-def read_run(path: Path) -> Source:
-    """The samples the trainer of the run at `path` was taught (see the module doc)."""
+def read_run(path: Path, zeros: str = "all") -> Source:
+    """The samples the trainer of the run at `path` was taught (see the module doc); zeros "all": their
+    readings reduced again with the drift of all of the run's wind-off zeros (`rezero`), "online": as
+    recorded."""
+    if zeros not in ("all", "online"):
+        raise ValueError(f"zeros must be 'all' or 'online', got {zeros!r}")
     run_json, baseline_json = path / "run.json", path / "baseline.json"
-    domain = Domain()
+    domain, run = Domain(), {}
     if run_json.exists():
-        d = json.loads(run_json.read_text())["domain"]
+        run = json.loads(run_json.read_text())
+        d = run["domain"]
         domain = Domain(tuple(d["alpha"]), tuple(d["u"]), int(d["q"]), float(d["z_max"]))
     records = [json.loads(line) for line in (path / "samples.jsonl").read_text().splitlines() if line.strip()]
-    points = json.loads(baseline_json.read_text())["points"] if baseline_json.exists() else []
+    baseline = json.loads(baseline_json.read_text()) if baseline_json.exists() else {"points": []}
+    points, rezeroed = baseline["points"], 0
+    zero_lines = (path / "zeros.jsonl").read_text().splitlines() if (path / "zeros.jsonl").exists() else []
+    if zeros == "all" and zero_lines and "eps" in baseline and all(REZERO_FIELDS <= s.keys() for s in records):
+        records = rezero(records, [json.loads(line) for line in zero_lines if line.strip()], baseline["eps"],
+                         float(run.get("area_m2", AREA_M2)))
+        points = [{"psi": s["psi"], "alpha": s["alpha"], "CL": s["CL"], "CD": s["CD"]}
+                  for s in records if s["phase"] == "baseline"]
+        rezeroed = len(records)
     points = [p for p in points if domain.alpha[0] <= p["alpha"] <= domain.alpha[1]]
     taught = [s for s in records if s["phase"] in TRAINING_PHASES]
     x = [[p["alpha"]] + [0.0] * domain.q for p in points] + [[s["alpha"], *s["u_cmd"]] for s in taught]
@@ -106,10 +121,32 @@ def read_run(path: Path) -> Source:
         raise ValueError(f"{path}: no baseline points in the domain and no {' or '.join(TRAINING_PHASES)} samples")
     counts = {"baseline": len(points)} | {ph: sum(s["phase"] == ph for s in records) for ph in TRAINING_PHASES}
     counts["not taught"] = len(records) - len(taught)  # the sweep as first reduced, and any other phase
+    counts |= {"re-zeroed": rezeroed} if rezeroed else {}
     V, rho = (float(np.mean([s[k] for s in taught])) if taught and all(k in s for s in taught) else None
               for k in ("V", "rho"))
     psi = [p["psi"] for p in points] + [s["psi"] for s in taught]
     return Source(np.array(x, float), np.array(y, float), domain, counts, V, rho, np.array(psi, float))
+
+
+REZERO_FIELDS = {"phase", "psi", "alpha", "F", "F_zero", "t_average", "q"}  # what `rezero` needs of a sample
+
+
+def rezero(records: list[dict], zeros: list[dict], eps: float, area: float) -> list[dict]:
+    """The records with CL and CD reduced again (reduction.coefficients) from their raw readings (F + F_zero)
+    less the balance's zero at their time by a ZeroDrift of all of the run's wind-off zeros: online, each
+    sample had only the zeros before it, so until the third the drift was a mean, and after it a line
+    extrapolated (the 2026-12-24 protocol, 30 s averages and a zero every 11 minutes: CD up to 0.0013 off).
+    Baseline samples get alpha = psi + eps, as the misalignment estimate eps re-reduced them."""
+    drift = ZeroDrift(3)
+    for z in zeros:
+        drift.add(z["t"], z["F"])
+    out = []
+    for s in records:
+        F = np.add(s["F"], s["F_zero"]) - drift.offset(s["t_average"])
+        alpha = s["psi"] + eps if s["phase"] == "baseline" else s["alpha"]
+        CL, CD = coefficients(F[0], F[1], alpha, s["q"], area)
+        out.append(s | {"alpha": alpha, "CL": float(CL), "CD": float(CD), "F": F.tolist()})
+    return out
 
 
 def ideal(src: Source, hosts: str, V: float, rho: float) -> Source:
@@ -204,12 +241,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--validation", type=float, default=0.25, help="validation fraction")
     ap.add_argument("--ideal", metavar="HOSTS", help="train on the simulated rig's truth instead of the readings "
                     "(the plant and eps_true of this hosts file; a run directory only)")
+    ap.add_argument("--zeros", choices=("all", "online"), default="all",
+                    help="a run directory's balance zero: the drift of all of its wind-off zeros (default), or as "
+                         "the optimiser had it online, from the zeros before each sample")
     ap.add_argument("--seed", type=int, default=0, help="model, buffer folds and search")
     ap.add_argument("--json", action="store_true", help="one JSON object")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     try:
-        src = read_run(args.source) if args.source.is_dir() else read_recording(args.source)
+        src = read_run(args.source, args.zeros) if args.source.is_dir() else read_recording(args.source)
         V = args.V or src.V or V_DEFAULT
         rho = args.rho or src.rho or RHO_DEFAULT
         if args.ideal:
