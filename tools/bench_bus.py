@@ -52,9 +52,20 @@ Arrays = dict[str, np.ndarray]
 
 
 # ---------------------------------------------------------------------------------------------- shared helpers
-def peer_settings(router: str) -> dict[str, Any]:
-    """A worker's zenoh settings: a peer on loopback, connected to the bench's router."""
-    return {"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [router]}
+def peer_settings(a: argparse.Namespace) -> dict[str, Any]:
+    """A worker's zenoh settings: a peer on loopback, connected to the bench's router, with --zenoh-extra."""
+    return {"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [a.router], "extra": zenoh_extra(a)}
+
+
+def zenoh_extra(a: argparse.Namespace) -> dict[str, Any]:
+    """--zenoh-extra: zenoh config paths and values (hosts.yaml's zenoh.extra) for every participant."""
+    try:
+        extra = json.loads(a.zenoh_extra)
+    except json.JSONDecodeError as exc:
+        raise SystemExit(f"--zenoh-extra {a.zenoh_extra!r} is not JSON: {exc}") from None
+    if not isinstance(extra, dict):
+        raise SystemExit(f"--zenoh-extra {a.zenoh_extra!r}: expected a JSON object of zenoh config paths to values")
+    return extra
 
 
 def tune() -> None:
@@ -207,7 +218,7 @@ class RingDsim:
         me, nb = f"w{a.index}", f"w{(a.index + 1) % a.n}"
         self.names = (f"{me}.state", f"{me}.stream")
         self.nb_state, self.nb_stream = f"{nb}.state", f"{nb}.stream"
-        self.bus = RecordingBus(a.session, me, zenoh_settings=peer_settings(a.router), source=nb,
+        self.bus = RecordingBus(a.session, me, zenoh_settings=peer_settings(a), source=nb,
                                 state=self.nb_state, inputs=[self.nb_state, self.nb_stream],
                                 outputs=[Var(self.names[0], shape=(12,)), Var(self.names[1], shape=(3,), kind="stream")])
         self.state, self.stream = np.zeros(12), np.zeros(3)
@@ -258,7 +269,7 @@ class RingZenoh:
     def __init__(self, a: argparse.Namespace) -> None:
         self.me, nb = f"w{a.index}", f"w{(a.index + 1) % a.n}"
         self.key, self.nb_key = f"bench/{a.session}/{self.me}", f"bench/{a.session}/{nb}"
-        self.settings = peer_settings(a.router)
+        self.settings = peer_settings(a)
         self.incarnation = time.time_ns()
         self.state, self.stream = np.zeros(12), np.zeros(3)
         self.runs = Runs()
@@ -333,7 +344,7 @@ def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
     would send, encoded and put with plain zenoh), --seconds/2 each, taken in turn in SYNC50_ROUNDS rounds so that
     the machine's drift over the phase weighs on all three alike."""
     names = [f"s50w.x{k:02d}" for k in range(50)]
-    bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a.router), outputs=[Var(n) for n in names])
+    bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a), outputs=[Var(n) for n in names])
     counter = itertools.count()
 
     def each() -> None:
@@ -387,7 +398,7 @@ def pooled(rounds: list[tuple[dict[str, Any], np.ndarray, list[int]]]) -> dict[s
 
 def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
     """Subscribed to s50w.*, doing nothing else: records when each frame became readable."""
-    bus = RecordingBus(a.session, "s50r", zenoh_settings=peer_settings(a.router), inputs=["s50w.*"],
+    bus = RecordingBus(a.session, "s50r", zenoh_settings=peer_settings(a), inputs=["s50w.*"],
                        source="s50w", state="s50w.x00")
     tune()
     bus.open()
@@ -431,7 +442,7 @@ class IdleSink(Process):
 def idle_worker(a: argparse.Namespace, sync: Sync) -> int:
     """Process.serve() in the main thread; a thread measures the CPU % of the whole process, then stops it."""
     cls, name = (IdleSource, "idle10") if a.worker == "idle-source" else (IdleSink, "idleev")
-    bus = Bus(a.session, name, zenoh_settings=peer_settings(a.router), outputs=cls.variables(name, {}),
+    bus = Bus(a.session, name, zenoh_settings=peer_settings(a), outputs=cls.variables(name, {}),
               inputs=cls.inputs)
     proc = cls(name, bus)
 
@@ -663,7 +674,8 @@ def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str,
     }
     passed["all"] = all(passed.values())
     return {"machine": {**info, "loadavg_at_end": [round(x, 2) for x in os.getloadavg()]},
-            "config": {"n": a.n, "seconds": a.seconds, "rate_hz": a.rate, "wall_s": round(wall, 1),
+            "config": {"n": a.n, "seconds": a.seconds, "rate_hz": a.rate, "zenoh_extra": zenoh_extra(a),
+                       "wall_s": round(wall, 1),
                        "order": [kind for kind, _ in ring] + ["sync50", "idle"]},
             "ring": {"dsim": dsim, "baseline": baseline, "ratio_p50_dsim_over_baseline": ratio},
             "sync50": sync50, "idle": idle_out, "targets": targets, "pass": passed, "notes": NOTES}
@@ -689,6 +701,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=8, help="ring workers (>= 2)")
     ap.add_argument("--seconds", type=float, default=5.0, help="measured seconds of each ring and sync50 phase")
     ap.add_argument("--rate", type=float, default=1000.0, help="tick rate (Hz) of the ring and sync50 writers")
+    ap.add_argument("--zenoh-extra", default="{}", metavar="JSON",
+                    help="zenoh config paths and values for the router and every worker, dsim's and the baseline's "
+                         "alike (hosts.yaml's zenoh.extra), e.g. "
+                         "'{\"transport/unicast/lowlatency\": true, \"transport/unicast/qos/enabled\": false}'")
     ap.add_argument("--worker", choices=sorted(ROLES), help=argparse.SUPPRESS)
     ap.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
     for hidden in ("--router", "--session", "--dir"):
@@ -701,12 +717,12 @@ def main(argv: list[str] | None = None) -> int:
 
     start, info = time.monotonic(), machine()
     router_ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(zenoh_config({"mode": "router", "listen": [router_ep]}))
+    router = zenoh.open(zenoh_config({"mode": "router", "listen": [router_ep], "extra": zenoh_extra(a)}))
     progress(f"router on {router_ep}")
 
     def common(session: str, seconds: float) -> list[str]:
         return ["--n", str(a.n), "--router", router_ep, "--session", f"b{os.getpid()}{session}",
-                "--seconds", repr(seconds), "--rate", repr(a.rate)]
+                "--seconds", repr(seconds), "--rate", repr(a.rate), "--zenoh-extra", a.zenoh_extra]
 
     try:
         ring = []
