@@ -93,7 +93,6 @@ except ImportError:
     _gauss = None
 
 
-
 def _threads() -> int:
     """DSIM_KERNEL_THREADS, else the cores this process may run on."""
     value = os.environ.get("DSIM_KERNEL_THREADS", "")
