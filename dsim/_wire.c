@@ -16,11 +16,15 @@
  * sender's frames name the same variables in the same order, so an entry's name is mostly the str already
  * there (its hash known, the table's and the plans' key itself: interned), not a new one to decode and hash.
  *
- * commit(values, plans, t_ns, incarnation, seqs, table, pending_state, pending_stream, histories) is
- * Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float, int or bool
- * scalar of its spec's exact Python type), then stored with the next seqs in the table and the next frame.
- * It too is all or nothing: a value of any other type, a blob, a str, a value a rule refuses, a name that is
- * not an output, and nothing is written (None); Python then writes them or refuses with its message.
+ * writer(plans, incarnation, seqs, table, pending_state, pending_stream, histories, lock, condition, python)
+ * makes a bus's write path, whose write(name, value, t_ns=None) and write_many(values, t_ns=None) are
+ * Bus.write and Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float,
+ * int or bool scalar of its spec's exact Python type), then stored, with the bus's lock held, with the next
+ * seqs in the table and the next frame. They too are all or nothing: a value of any other type, a blob, a
+ * str, a value a rule refuses, a name that is not an output, and nothing is written; they call `python`
+ * (Bus's Python write_many) with the values instead, which writes them or refuses with its message. Bound
+ * to the bus as its write, it is one call from the process's step to the stored value: at 50 writes a ms,
+ * the Python frames, lock statements and argument passing saved are a third of the writer's CPU.
  *
  * frame(process, incarnation, frame_seq, t_ns, flags, state, stream) is codec.encode_frame of the pending
  * entries (state's values, then the stream list): the bytes msgpack-python packs, or None for a value it
@@ -33,6 +37,7 @@
 #define PY_SSIZE_T_CLEAN
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <Python.h>
+#include <structmember.h>
 #include <numpy/arrayobject.h>
 #include <math.h>
 #include <stdarg.h>
@@ -588,20 +593,27 @@ static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
 }
 
 typedef struct {
-    PyObject *name;  /* borrowed from the values dict */
     PyObject *value; /* new reference: the table's value */
     PyObject *wired; /* new reference: the frame's */
     int64_t seq;
     int stream;
 } Write;
 
-/* Bus.write_many's checks and Bus._commit in one: every value encoded, then stored with the next seqs */
-static PyObject *commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    PyObject *values, *plans, *t_obj, *inc, *seqs, *table, *pending, *stream_list, *histories;
-    if (!take_args("commit", args, nargs, "ddoidddld", &values, &plans, &t_obj, &inc, &seqs, &table, &pending,
-                   &stream_list, &histories))
-        return NULL;
+/* Bus's write state: the objects Bus.write_many's Python path stores into, and the lock and condition it
+ * holds while it does (see writer()) */
+typedef struct {
+    PyObject_HEAD
+    PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories;
+    PyObject *acquire, *release, *notify_all; /* of the bus's lock and of its condition on that lock */
+    PyObject *python;                          /* the Python write_many: for any write C leaves to it */
+    Py_ssize_t waiting;                        /* threads in wait(): notify only when someone listens */
+} Writer;
+
+/* Bus.write_many's checks and Bus._commit in one, for n (name, value) pairs under the bus's lock: every value
+ * encoded, then stored with the next seqs (new references in seq_out). 1 when stored, 0 when Python must take
+ * the writes (nothing stored), -1 on an exception */
+static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *values, Py_ssize_t n, PyObject *t_obj,
+                        PyObject **seq_out) {
     int64_t t_ns;
     if (t_obj == Py_None) {
         struct timespec ts;
@@ -609,89 +621,268 @@ static PyObject *commit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
     } else {
         int overflow;
-        if (!PyLong_CheckExact(t_obj)) Py_RETURN_NONE;
+        if (!PyLong_CheckExact(t_obj)) return 0;
         t_ns = PyLong_AsLongLongAndOverflow(t_obj, &overflow);
-        if (overflow || (t_ns == -1 && PyErr_Occurred())) { PyErr_Clear(); Py_RETURN_NONE; }
+        if (overflow || (t_ns == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
     }
-    Py_ssize_t n = PyDict_GET_SIZE(values);
-    if (n > MAX_ENTRIES) Py_RETURN_NONE;
-    Write w[MAX_ENTRIES];
-    Py_ssize_t got = 0, pos = 0;
-    PyObject *name, *value, *result = Py_None, *out = NULL, *t = NULL, *mono = NULL;
+    Write wr[MAX_ENTRIES];
+    Py_ssize_t got = 0, stored = 0;
+    int result = 0;
+    PyObject *t = NULL, *mono = NULL;
     /* pass 1: check and encode all; nothing is stored unless every value passes */
-    while (PyDict_Next(values, &pos, &name, &value)) {
-        Write *e = &w[got];
-        PyObject *plan = PyDict_GetItemWithError(plans, name);
-        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(seqs, name);
+    for (; got < n; got++) {
+        Write *e = &wr[got];
+        PyObject *plan = PyDict_GetItemWithError(w->plans, names[got]);
+        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(w->seqs, names[got]);
         if (last == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN) { PyErr_Clear(); goto done; }
         int overflow;
         e->seq = PyLong_AsLongLongAndOverflow(last, &overflow) + 1;
         if (overflow || PyErr_Occurred()) { PyErr_Clear(); goto done; }
         int ok;
         if (PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)) <= A_B1) {
-            ok = encode_array(plan, value, &e->value, &e->wired);
+            ok = encode_array(plan, values[got], &e->value, &e->wired);
         } else {
-            ok = encode_scalar(plan, value, &e->value);
+            ok = encode_scalar(plan, values[got], &e->value);
             if (ok == 1) e->wired = Py_NewRef(e->value);
         }
-        if (ok < 0) result = NULL;
+        if (ok < 0) result = -1;
         if (ok != 1) goto done;
-        e->name = name;
         e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
-        got++;
     }
     /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
      * object for all */
+    result = -1;
     t = t_obj == Py_None ? PyLong_FromLongLong(t_ns) : Py_NewRef(t_obj);
     mono = t == NULL ? NULL : PyLong_FromLongLong(mono_ns());
-    out = mono == NULL ? NULL : PyList_New(got);
-    if (out == NULL) { result = NULL; goto done; }
-    for (Py_ssize_t k = 0; k < got; k++) {
-        Write *e = &w[k];
+    if (mono == NULL) goto done;
+    for (; stored < n; stored++) {
+        Write *e = &wr[stored];
+        PyObject *name = names[stored];
         PyObject *seq = PyLong_FromLongLong(e->seq);
-        PyObject *row_ = seq == NULL ? NULL : row(e->value, t, seq, inc, mono);
+        PyObject *row_ = seq == NULL ? NULL : row(e->value, t, seq, w->inc, mono);
         PyObject *entry = row_ == NULL ? NULL : PyTuple_New(4);
         if (entry != NULL) {
-            PyTuple_SET_ITEM(entry, 0, Py_NewRef(e->name));
+            PyTuple_SET_ITEM(entry, 0, Py_NewRef(name));
             PyTuple_SET_ITEM(entry, 1, Py_NewRef(seq));
             PyTuple_SET_ITEM(entry, 2, Py_NewRef(t));
             PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
         }
-        int bad = entry == NULL || PyDict_SetItem(seqs, e->name, seq) || PyDict_SetItem(table, e->name, row_);
+        int bad = entry == NULL || PyDict_SetItem(w->seqs, name, seq) || PyDict_SetItem(w->table, name, row_);
         if (!bad && e->stream) {
-            PyObject *history = PyDict_GetItemWithError(histories, e->name);
-            bad = history == NULL || PyList_Append(stream_list, entry);
+            PyObject *history = PyDict_GetItemWithError(w->histories, name);
+            bad = history == NULL || PyList_Append(w->stream_list, entry);
             if (!bad) {
                 PyObject *ok = PyObject_CallMethodOneArg(history, s_append, entry);
                 bad = ok == NULL;
                 Py_XDECREF(ok);
             }
         } else if (!bad) {
-            bad = PyDict_SetItem(pending, e->name, entry);
+            bad = PyDict_SetItem(w->pending, name, entry);
         }
         Py_XDECREF(row_);
         Py_XDECREF(entry);
         if (bad) {
             Py_XDECREF(seq);
-            if (!PyErr_Occurred()) PyErr_Format(PyExc_KeyError, "no stream history for %U", e->name);
-            result = NULL;
+            if (!PyErr_Occurred()) PyErr_Format(PyExc_KeyError, "no stream history for %U", name);
             goto done;
         }
-        PyList_SET_ITEM(out, k, seq);
+        seq_out[stored] = seq;
     }
-    result = out;
-    out = NULL;
+    result = 1;
 
 done:
+    if (result != 1)
+        for (Py_ssize_t k = 0; k < stored; k++) Py_DECREF(seq_out[k]);
     for (Py_ssize_t k = 0; k < got; k++) {
-        Py_DECREF(w[k].value);
-        Py_DECREF(w[k].wired);
+        Py_DECREF(wr[k].value);
+        Py_DECREF(wr[k].wired);
     }
-    Py_XDECREF(out);
     Py_XDECREF(t);
     Py_XDECREF(mono);
-    if (result == Py_None) Py_RETURN_NONE;
     return result;
+}
+
+/* commit_pairs with the bus's lock held, and its waiters woken after a write */
+static int commit_locked(Writer *w, PyObject *const *names, PyObject *const *values, Py_ssize_t n, PyObject *t_obj,
+                         PyObject **seq_out) {
+    PyObject *got = PyObject_CallNoArgs(w->acquire);
+    if (got == NULL) return -1;
+    Py_DECREF(got);
+    int ok = commit_pairs(w, names, values, n, t_obj, seq_out);
+    if (ok == 1 && w->waiting > 0) {
+        PyObject *r = PyObject_CallNoArgs(w->notify_all);
+        Py_XDECREF(r);
+        if (r == NULL) ok = -1; /* stored, but the caller learns of the error */
+        if (ok < 0)
+            for (Py_ssize_t k = 0; k < n; k++) Py_DECREF(seq_out[k]);
+    }
+    PyObject *type, *value, *tb; /* the release must run whatever failed before it */
+    PyErr_Fetch(&type, &value, &tb);
+    PyObject *r = PyObject_CallNoArgs(w->release);
+    if (r == NULL) {
+        if (ok == 1)
+            for (Py_ssize_t k = 0; k < n; k++) Py_DECREF(seq_out[k]);
+        Py_XDECREF(type);
+        Py_XDECREF(value);
+        Py_XDECREF(tb);
+        return -1;
+    }
+    Py_DECREF(r);
+    PyErr_Restore(type, value, tb);
+    return ok;
+}
+
+/* the arguments of a Python signature (name, ...) whose last parameter defaults to None, by position or keyword,
+ * into out[]; a TypeError as Python's when they do not fit */
+static int take_params(const char *fn, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames,
+                       const char *const *params, Py_ssize_t n, PyObject **out) {
+    if (nargs > n) {
+        PyErr_Format(PyExc_TypeError, "%s() takes at most %zd arguments (%zd given)", fn, n, nargs);
+        return 0;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = i < nargs ? args[i] : NULL;
+    Py_ssize_t nkw = kwnames == NULL ? 0 : PyTuple_GET_SIZE(kwnames);
+    for (Py_ssize_t k = 0; k < nkw; k++) {
+        PyObject *key = PyTuple_GET_ITEM(kwnames, k);
+        Py_ssize_t i = 0;
+        while (i < n && PyUnicode_CompareWithASCIIString(key, params[i]) != 0) i++;
+        if (i == n || out[i] != NULL) {
+            PyErr_Format(PyExc_TypeError, i == n ? "%s() got an unexpected keyword argument '%U'"
+                                                 : "%s() got multiple values for argument '%U'", fn, key);
+            return 0;
+        }
+        out[i] = args[nargs + k];
+    }
+    if (out[n - 1] == NULL) out[n - 1] = Py_None;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (out[i] == NULL) {
+            PyErr_Format(PyExc_TypeError, "%s() missing required argument '%s'", fn, params[i]);
+            return 0;
+        }
+    return 1;
+}
+
+/* Bus.write(name, value, t_ns=None): one value; its seq */
+static PyObject *writer_write(Writer *w, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
+    static const char *const params[] = {"name", "value", "t_ns"};
+    PyObject *a[3], *seq;
+    if (!take_params("write", args, nargs, kwnames, params, 3, a)) return NULL;
+    int ok = commit_locked(w, a, a + 1, 1, a[2], &seq);
+    if (ok == 1) return seq;
+    if (ok < 0) return NULL;
+    PyObject *one = PyDict_New();
+    if (one == NULL || PyDict_SetItem(one, a[0], a[1])) { Py_XDECREF(one); return NULL; }
+    PyObject *call[2] = {one, a[2]};
+    PyObject *seqs = PyObject_Vectorcall(w->python, call, 2, NULL);
+    Py_DECREF(one);
+    if (seqs == NULL) return NULL;
+    seq = PyList_Check(seqs) && PyList_GET_SIZE(seqs) == 1 ? Py_NewRef(PyList_GET_ITEM(seqs, 0)) : NULL;
+    if (seq == NULL) PyErr_SetString(PyExc_RuntimeError, "the Python write_many must give a list of one seq");
+    Py_DECREF(seqs);
+    return seq;
+}
+
+/* Bus.write_many(values, t_ns=None): several values with one timestamp; their seqs */
+static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
+    static const char *const params[] = {"values", "t_ns"};
+    PyObject *a[2];
+    if (!take_params("write_many", args, nargs, kwnames, params, 2, a)) return NULL;
+    if (!PyDict_Check(a[0])) return PyObject_Vectorcall(w->python, a, 2, NULL);
+    Py_ssize_t n = PyDict_GET_SIZE(a[0]), pos = 0, k = 0;
+    PyObject *names[MAX_ENTRIES], *values[MAX_ENTRIES], *seqs[MAX_ENTRIES];
+    int ok = 0;
+    if (n <= MAX_ENTRIES) {
+        while (PyDict_Next(a[0], &pos, &names[k], &values[k])) k++;
+        ok = commit_locked(w, names, values, n, a[1], seqs);
+    }
+    if (ok < 0) return NULL;
+    if (ok == 0) return PyObject_Vectorcall(w->python, a, 2, NULL);
+    PyObject *out = PyList_New(n);
+    if (out == NULL) {
+        for (k = 0; k < n; k++) Py_DECREF(seqs[k]);
+        return NULL;
+    }
+    for (k = 0; k < n; k++) PyList_SET_ITEM(out, k, seqs[k]);
+    return out;
+}
+
+/* the next frame's entries are gathered anew: Bus._send swaps in empty ones under the lock */
+static PyObject *writer_retarget(Writer *w, PyObject *const *args, Py_ssize_t nargs) {
+    PyObject *pending, *stream_list;
+    if (!take_args("retarget", args, nargs, "dl", &pending, &stream_list)) return NULL;
+    Py_SETREF(w->pending, Py_NewRef(pending));
+    Py_SETREF(w->stream_list, Py_NewRef(stream_list));
+    Py_RETURN_NONE;
+}
+
+#define WRITER_REFS(X) X(plans) X(inc) X(seqs) X(table) X(pending) X(stream_list) X(histories) X(acquire) \
+    X(release) X(notify_all) X(python)
+
+static int writer_traverse(Writer *w, visitproc visit, void *arg) {
+#define VISIT(f) Py_VISIT(w->f);
+    WRITER_REFS(VISIT)
+    return 0;
+}
+
+static int writer_clear(Writer *w) {
+#define CLEAR(f) Py_CLEAR(w->f);
+    WRITER_REFS(CLEAR)
+    return 0;
+}
+
+static void writer_dealloc(Writer *w) {
+    PyObject_GC_UnTrack(w);
+    writer_clear(w);
+    Py_TYPE(w)->tp_free((PyObject *)w);
+}
+
+static PyMethodDef writer_methods[] = {
+    {"write", (PyCFunction)(void (*)(void))writer_write, METH_FASTCALL | METH_KEYWORDS, "write(name, value, t_ns=None) -> seq"},
+    {"write_many", (PyCFunction)(void (*)(void))writer_write_many, METH_FASTCALL | METH_KEYWORDS,
+     "write_many(values, t_ns=None) -> seqs"},
+    {"retarget", (PyCFunction)(void (*)(void))writer_retarget, METH_FASTCALL,
+     "retarget(pending_state, pending_stream): where the next frame's entries go"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef writer_members[] = {
+    {"waiting", T_PYSSIZET, offsetof(Writer, waiting), 0, "threads waiting on the bus's condition"},
+    {NULL, 0, 0, 0, NULL},
+};
+
+static PyTypeObject WriterType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "dsim._wire.Writer",
+    .tp_basicsize = sizeof(Writer),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "A bus's write path: writer() makes one",
+    .tp_traverse = (traverseproc)writer_traverse,
+    .tp_clear = (inquiry)writer_clear,
+    .tp_dealloc = (destructor)writer_dealloc,
+    .tp_methods = writer_methods,
+    .tp_members = writer_members,
+};
+
+static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories, *lock, *cond, *python;
+    if (!take_args("writer", args, nargs, "didddldooo", &plans, &inc, &seqs, &table, &pending, &stream_list,
+                   &histories, &lock, &cond, &python))
+        return NULL;
+    if (!PyCallable_Check(python)) { PyErr_SetString(PyExc_TypeError, "writer() argument 10 must be callable"); return NULL; }
+    Writer *w = PyObject_GC_New(Writer, &WriterType);
+    if (w == NULL) return NULL;
+    PyObject *objs[] = {plans, inc, seqs, table, pending, stream_list, histories};
+    PyObject **fields[] = {&w->plans, &w->inc, &w->seqs, &w->table, &w->pending, &w->stream_list, &w->histories};
+    for (int i = 0; i < 7; i++) *fields[i] = Py_NewRef(objs[i]);
+    w->python = Py_NewRef(python);
+    w->waiting = 0;
+    w->acquire = PyObject_GetAttrString(lock, "acquire");
+    w->release = w->acquire == NULL ? NULL : PyObject_GetAttrString(lock, "release");
+    w->notify_all = w->release == NULL ? NULL : PyObject_GetAttrString(cond, "notify_all");
+    PyObject_GC_Track(w);
+    if (w->notify_all == NULL) { Py_DECREF(w); return NULL; }
+    return (PyObject *)w;
 }
 
 /* msgpack of a frame, in the canonical form msgpack-python's Packer(use_bin_type=True) gives; with buf NULL it
@@ -846,8 +1037,8 @@ static PyMethodDef methods[] = {
     {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all,"
      " live, names) -> changed, or None for the Python path"},
     {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
-    {"commit", (PyCFunction)(void (*)(void))commit, METH_FASTCALL, "commit(values, plans, t_ns, incarnation, seqs, table, pending_state,"
-     " pending_stream, histories) -> seqs, or None for the Python path"},
+    {"writer", (PyCFunction)(void (*)(void))writer, METH_FASTCALL, "writer(plans, incarnation, seqs, table, pending_state,"
+     " pending_stream, histories, lock, condition, python_write_many) -> Writer"},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, "frame(process, incarnation, frame_seq, t_ns, flags, state, stream) -> the frame's"
      " bytes, or None for msgpack-python"},
     {"init", init, METH_O, "init(msgpack.ExtType)"},
@@ -860,5 +1051,6 @@ PyMODINIT_FUNC PyInit__wire(void) {
     s_append = PyUnicode_InternFromString("append");
     if (s_append == NULL) return NULL;
     import_array();
+    if (PyType_Ready(&WriterType) < 0) return NULL;
     return PyModule_Create(&module);
 }

@@ -189,12 +189,17 @@ class Bus:
         self._queues: dict[str, deque] = {}
         # the last `history` samples of each stream output, served to late joiners with the snapshot
         self._history = {n: deque(maxlen=history) for n, v in self.outputs.items() if v.kind == "stream"}
-        # for dsim._wire.commit, the C write path (Python takes any write it has no plan for)
-        self._write_plans = None if codec.native is None else {
-            n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}
+        self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
+        # dsim._wire's write path (Python takes any write it has no plan for), bound as this bus's write and
+        # write_many: one C call from the step to the stored value
+        self._writer = None if codec.native is None else codec.native.writer(
+            {n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}, self.incarnation,
+            self._seq, self._table, self._pending_state, self._pending_stream, self._history, self._lock,
+            self._changed, self._write_python)
+        if self._writer is not None:
+            self.write, self.write_many = self._writer.write, self._writer.write_many
         self._peers: dict[str, Peer] = {}
         self._frame_seq = 0
-        self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
         self._budget, self._budget_t = BURST, 0.0  # token bucket of the sync rate limit
         self._flush_at: float | None = None
         self._wake = threading.Event()
@@ -263,27 +268,14 @@ class Bus:
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
         """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
-        if self._write_plans is not None:
-            # write_many's C path inline: at 50 writes a ms the Python call saved is a sixth of the writer's CPU
-            with self._lock:
-                seqs = codec.native.commit({name: value}, self._write_plans, t_ns, self.incarnation, self._seq,
-                                           self._table, self._pending_state, self._pending_stream, self._history)
-                if seqs is not None:
-                    if self._waiting:
-                        self._changed.notify_all()
-                    return seqs[0]
-        return self.write_many({name: value}, t_ns)[0]  # a value C leaves to Python, or a refusal
+        return self._write_python({name: value}, t_ns)[0]
 
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
         """Write several outputs with one timestamp: all are validated first, so a refusal writes none."""
-        if self._write_plans is not None:
-            with self._lock:
-                seqs = codec.native.commit(values, self._write_plans, t_ns, self.incarnation, self._seq, self._table,
-                                           self._pending_state, self._pending_stream, self._history)
-                if seqs is not None:
-                    if self._waiting:
-                        self._changed.notify_all()
-                    return seqs
+        return self._write_python(values, t_ns)
+
+    def _write_python(self, values: dict[str, Any], t_ns: int | None) -> list[int]:
+        """write_many without dsim._wire, and for every write its C path leaves to Python."""
         checked = []
         outputs = self.outputs
         for name, value in values.items():
@@ -377,6 +369,8 @@ class Bus:
                 if not (state or stream or blobs):
                     return
                 self._pending_state, self._pending_stream, self._pending_blob = {}, [], {}
+                if self._writer is not None:
+                    self._writer.retarget(self._pending_state, self._pending_stream)
                 self._flush_at = None
                 self._budget = self._tokens(now) - 1.0
                 self._budget_t = now
@@ -462,22 +456,28 @@ class Bus:
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0 or self._closed.is_set():
                     return None
-                self._waiting += 1
+                self._listening(1)
                 try:
                     self._changed.wait(remaining)
                 finally:
-                    self._waiting -= 1
+                    self._listening(-1)
 
     def wait_change(self, timeout: float | None = None) -> bool:
         """Block until a value arrives from another process; False on timeout."""
         with self._changed:
             live, k = self.rx.live, RxStats.CHANGES
             start = int(live[k])
-            self._waiting += 1
+            self._listening(1)
             try:
                 return self._changed.wait_for(lambda: live[k] != start or self._closed.is_set(), timeout)
             finally:
-                self._waiting -= 1
+                self._listening(-1)
+
+    def _listening(self, change: int) -> None:
+        """One thread more (or fewer) waiting on the condition, for every path that notifies; under the lock."""
+        self._waiting += change
+        if self._writer is not None:
+            self._writer.waiting = self._waiting
 
     def names(self) -> list[str]:
         with self._lock:

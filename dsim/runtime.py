@@ -109,6 +109,8 @@ class Process:
                  rate: float | None = None, spin_us: float = 0.0) -> None:
         self.name = name
         self.bus = bus
+        # write(name, value, t_ns=None) -> seq is the bus's own (in C: no Python frame between a step and the table)
+        self.write: Callable[..., int] = bus.write
         self.p = {**self.params, **(params or {})}
         self.driver = driver
         self.rate_hz = rate if rate is not None else self.rate
@@ -185,9 +187,6 @@ class Process:
 
     def stop(self) -> None:
         self._stop.set()
-
-    def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
-        return self.bus.write(name, value, t_ns)
 
     def read(self, name: str) -> Sample | None:
         return self.bus.read(name)

@@ -220,6 +220,9 @@ def test_a_dropped_stream_frame_is_repaired_from_the_owner_history(make_bus):
 def test_a_burst_while_the_reader_discovers_the_writer_loses_nothing(make_bus):
     reader = make_bus("reader", inputs=["*"])
     w = make_bus("w", outputs=[Var("w.s", "int64", kind="stream")])
+    # the reader's subscriber, declared before its token, has a route from the writer once the token is there:
+    # frames sent before would be dropped at the writer, and the snapshot holds only the last 2000 samples
+    wait_for(lambda: (p := w.peers().get("reader")) is not None and p.alive, 10, what="the reader's token")
     for i in range(1, 3001):  # faster than discovery: held frames and the snapshot must merge in order
         w.write("w.s", i)
         w.end_step()

@@ -6,7 +6,10 @@ untouched). encode (Var.encode of an array): the same table copy and wire bytes 
 
 from __future__ import annotations
 
+import gc
 import math
+import threading
+import weakref
 from collections import deque
 
 import msgpack
@@ -18,6 +21,7 @@ from hypothesis import strategies as st
 from dsim import codec
 from dsim.bus import Bus, Peer, RxStats
 from dsim.spec import Var
+from tests.conftest import wait_for
 
 rx = codec.native
 pytestmark = pytest.mark.skipif(rx is None, reason="dsim._wire is not built (no C compiler at install, or DSIM_PURE_PYTHON)")
@@ -335,10 +339,17 @@ OUT = {s.name: s for s in OUT_SPECS}
 
 def writer(python: bool = False) -> Bus:
     b = Bus("s", "me", outputs=OUT_SPECS)
-    b.incarnation = INC
-    if python:
-        b._write_plans = None  # the Python path, as without dsim._wire
+    if python:  # the Python path, as without dsim._wire
+        b._writer = None
+        del b.write, b.write_many
     return b
+
+
+def writers() -> tuple[Bus, Bus]:
+    """A bus on the C path and one on the Python path, of one incarnation."""
+    bc, bp = writer(), writer(python=True)
+    bp.incarnation = bc.incarnation
+    return bc, bp
 
 
 def same_entries(x, y) -> bool:
@@ -366,8 +377,22 @@ def write_both(bc: Bus, bp: Bus, values: dict, t_ns=5_000):
     assert same_writer(bc, bp)
 
 
+def write_each_both(bc: Bus, bp: Bus, values: dict, t_ns=5_000):
+    """bus.write of each value on both buses: the same seq, or the same refusal with nothing written."""
+    for name, v in values.items():
+        try:
+            want = bp.write(name, v, t_ns)
+        except Exception as exc:  # noqa: BLE001 - as in write_both
+            with pytest.raises(type(exc)) as got:
+                bc.write(name, v, t_ns)
+            assert str(got.value) == str(exc)
+        else:
+            assert bc.write(name, v, t_ns) == want
+        assert same_writer(bc, bp)
+
+
 def test_the_usual_writes_take_the_c_path_and_store_what_python_stores():
-    bc, bp = writer(), writer(python=True)
+    bc, bp = writers()
     bc._commit = None  # the Python path would call it
     for k in range(3):
         write_both(bc, bp, {s.name: value(s, k) for s in OUT_SPECS if s.wire_plan is not None})
@@ -395,10 +420,11 @@ def test_the_c_path_stamps_writes_with_the_wall_clock():
     {"me.x": 1.0, "me.nobody": 2.0},  # not an output
 ])
 def test_any_other_write_goes_to_python_and_a_refusal_writes_nothing(values):
-    bc, bp = writer(), writer(python=True)
+    bc, bp = writers()
     write_both(bc, bp, {"me.x": 0.5, "me.a": np.ones(12)})
     write_both(bc, bp, values)
     write_both(bc, bp, values, t_ns=1.5e12)  # a float time: Python makes it an int
+    write_each_both(bc, bp, values)
 
 
 def scalar_values(spec: Var):
@@ -412,9 +438,68 @@ def scalar_values(spec: Var):
 @given(st.lists(st.dictionaries(st.sampled_from(sorted(OUT)), st.none(), min_size=1, max_size=5), min_size=1,
                 max_size=4), st.data())
 def test_any_writes_leave_both_paths_with_the_same_table_and_frame(writes, data):
-    bc, bp = writer(), writer(python=True)
+    bc, bp = writers()
     for names in writes:
-        write_both(bc, bp, {n: data.draw(scalar_values(OUT[n])) for n in names})
+        values = {n: data.draw(scalar_values(OUT[n])) for n in names}
+        write_both(bc, bp, values)
+        write_each_both(bc, bp, values)
+
+
+def test_the_c_writes_take_their_arguments_as_the_python_ones():
+    bc, bp = writers()
+    for b in (bc, bp):
+        assert b.write(name="me.x", value=0.5, t_ns=3) == 1 and b.write("me.x", 0.5, t_ns=4) == 2
+        assert b.write_many(values={"me.x": 0.25}, t_ns=5) == [3] and b.write_many({"me.x": 0.5}, 6) == [4]
+    assert same_rows(bc._table, bp._table)
+    for call in (lambda b: b.write("me.x"), lambda b: b.write("me.x", 0.5, 1, 2), lambda b: b.write("me.x", 0.5, t=1),
+                 lambda b: b.write("me.x", 0.5, name="me.x"), lambda b: b.write_many(), lambda b: b.write_many({}, 1, 2)):
+        for b in (bc, bp):
+            with pytest.raises(TypeError):
+                call(b)
+    assert bc._seq["me.x"] == 4
+
+
+def test_a_c_write_wakes_a_thread_waiting_for_it():
+    b = writer()
+    got = []
+    waiter = threading.Thread(target=lambda: got.append(b.wait("me.x", newer_than=0, timeout=10)))
+    waiter.start()
+    wait_for(lambda: b._writer.waiting == 1, what="the waiter to wait")
+    b.write("me.x", 0.25)
+    waiter.join(timeout=10)
+    assert got[0].value == 0.25 and b._writer.waiting == 0
+
+
+def test_a_c_write_waits_for_the_bus_lock():
+    b = writer()
+    done = threading.Event()
+    with b._lock:
+        t = threading.Thread(target=lambda: (b.write("me.x", 0.5), done.set()))
+        t.start()
+        assert not done.wait(0.05) and "me.x" not in b._table  # held: nothing stored yet
+    t.join(timeout=10)
+    assert done.is_set() and b._table["me.x"][0] == 0.5
+
+
+def test_writes_after_a_frame_went_out_go_into_the_next():
+    b = writer()
+    sent = []
+    b._pub = type("Pub", (), {"put": lambda self, payload: sent.append(codec.decode_frame(payload))})()
+    for k, v in enumerate((0.5, -0.5)):
+        b.write("me.x", v, 9 + k)
+        b.write_many({"me.s": np.full(3, v)}, 9 + k)
+        b.flush(force=True)
+    assert [[(e[0], e[1]) for e in f.entries] for f in sent] == [[("me.x", 1), ("me.s", 1)], [("me.x", 2), ("me.s", 2)]]
+    assert not b._pending_state and not b._pending_stream
+
+
+def test_a_bus_and_its_c_writer_are_collected():
+    b = writer()
+    b.write("me.x", 0.5)
+    gone = weakref.ref(b)
+    del b
+    gc.collect()
+    assert gone() is None
 
 
 # ------------------------------------------------------------------------------------------------ frame
@@ -451,12 +536,12 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
     b.write_many({"me.a": np.arange(12.0), "me.s": np.ones(3), "me.x": 0.5, "me.k": -7, "me.f": True, "me.t": "é"}, 9)
     entries = list(b._pending_state.values()) + b._pending_stream
     b.flush(force=True)
-    assert sent == [codec.encode_frame("me", INC, 1, codec.decode_frame(sent[0]).t_ns, 0, entries)]
+    assert sent == [codec.encode_frame("me", b.incarnation, 1, codec.decode_frame(sent[0]).t_ns, 0, entries)]
 
 
 @pytest.mark.parametrize("call", [
     lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
-    lambda: rx.commit({}, {}, None, "1", {}, {}, {}, [], {}), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
+    lambda: rx.writer({}, "1", {}, {}, {}, [], {}, None, None, len), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), ()),
 ])
