@@ -792,8 +792,18 @@ static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t 
     PyObject *names[MAX_ENTRIES], *values[MAX_ENTRIES], *seqs[MAX_ENTRIES];
     int ok = 0;
     if (n <= MAX_ENTRIES) {
-        while (PyDict_Next(a[0], &pos, &names[k], &values[k])) k++;
-        ok = commit_locked(w, names, values, n, a[1], seqs);
+        /* held: the lock's acquire may let another thread change the dict meanwhile */
+        while (k < n && PyDict_Next(a[0], &pos, &names[k], &values[k])) {
+            Py_INCREF(names[k]);
+            Py_INCREF(values[k]);
+            k++;
+        }
+        ok = commit_locked(w, names, values, k, a[1], seqs);
+        for (Py_ssize_t i = 0; i < k; i++) {
+            Py_DECREF(names[i]);
+            Py_DECREF(values[i]);
+        }
+        n = k;
     }
     if (ok < 0) return NULL;
     if (ok == 0) return PyObject_Vectorcall(w->python, a, 2, NULL);

@@ -267,7 +267,8 @@ class Bus:
 
     # ------------------------------------------------------------------ writing
     def write(self, name: str, value: Any, t_ns: int | None = None) -> int:
-        """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq."""
+        """Validate and store one of this process's outputs; it leaves with the next frame. Returns its seq.
+        (With dsim._wire built, an instance's write and write_many are its C writer's, to the same effect.)"""
         return self._write_python({name: value}, t_ns)[0]
 
     def write_many(self, values: dict[str, Any], t_ns: int | None = None) -> list[int]:
