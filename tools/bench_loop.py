@@ -12,7 +12,7 @@ drawn in the balance's normal and axial axes and turned into the wind's by alpha
 turns its forces (--wind-axes-noise: added to CL and CD as they are). Per seed: a jig sweep of --jig points
 over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
 does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
---paper-model: the networks alone); then --iterations optimisation samples at --clt, each the search's optimum on
+--paper-model: the networks alone; --wander-alpha: the design's alpha bounds); then --iterations optimisation samples at --clt, each the search's optimum on
 the newest model (search.py defaults), measured and trained on. Reported per seed: the true drag
 reduction of the best measured sample (report.best_index, with the final model) and of the last one, as a share of the
 plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
@@ -116,7 +116,9 @@ def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, opt
     rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed, balance_axes=not a.wind_axes_noise)
     trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {"width": a.width}))
     jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
-    for x in np.vstack([jig, wander(domain, a.wandering, seed)]):
+    bounds = None if a.wander_alpha is None else (np.r_[a.wander_alpha[0], domain.lo[1:]],
+                                                  np.r_[a.wander_alpha[1], domain.hi[1:]])
+    for x in np.vstack([jig, wander(domain, a.wandering, seed, bounds=bounds)]):
         m = rig.measure(x)
         if m is not None:
             trainer.add(x, m[0])
@@ -178,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
     ap.add_argument("--width", type=float, default=WIDTH,
                     help=f"the networks' initial radii in neuron spacings (default {WIDTH}; rbf.py)")
+    ap.add_argument("--wander-alpha", type=float, nargs=2, metavar=("LO", "HI"),
+                    help="the wandering design's alpha bounds (deg; a matrix's wandering bounds, u's as the domain's)")
     ap.add_argument("--offline", type=float, nargs="+", metavar="CLT",
                     help="then predict the optimum at each CLT off-line and compare it with the plant's")
     a = ap.parse_args(argv)
