@@ -24,7 +24,8 @@
  * str, a value a rule refuses, a name that is not an output, and nothing is written; they call `python`
  * (Bus's Python write_many) with the values instead, which writes them or refuses with its message. Bound
  * to the bus as its write, it is one call from the process's step to the stored value: at 50 writes a ms,
- * the Python frames, lock statements and argument passing saved are a third of the writer's CPU.
+ * the Python frames, lock statements and argument passing saved are a third of the writer's CPU. Its lock is
+ * a Lock, threading.Lock's API in C, which the bus's threading.Condition and Python code take as theirs.
  *
  * frame(process, incarnation, frame_seq, t_ns, flags, state, stream) is codec.encode_frame of the pending
  * entries (state's values, then the stream list): the bytes msgpack-python packs, or None for a value it
@@ -599,12 +600,168 @@ typedef struct {
     int stream;
 } Write;
 
+/* Lock: threading.Lock's API in C (acquire(blocking=True, timeout=-1), release(), locked(), with), which
+ * threading.Condition takes as its lock, and which a Writer takes and gives back without a Python-level call:
+ * threading.Lock's acquire parses its arguments by keyword, two calls a write were a tenth of its work */
+typedef struct {
+    PyObject_HEAD
+    PyThread_type_lock lock;
+    char held;
+} Lock;
+
+/* take the lock, waiting up to timeout_us (-1: for ever) with the GIL released: 1 taken, 0 timed out,
+ * -1 with an exception (a signal handler's, while waiting) */
+static int lock_take(Lock *l, PY_TIMEOUT_T timeout_us) {
+    PyLockStatus r = PyThread_acquire_lock_timed(l->lock, 0, 0);
+    if (r != PY_LOCK_ACQUIRED && timeout_us != 0) {
+        int64_t deadline = timeout_us > 0 ? mono_ns() + (int64_t)timeout_us * 1000 : 0;
+        for (;;) {
+            Py_BEGIN_ALLOW_THREADS
+            r = PyThread_acquire_lock_timed(l->lock, timeout_us, 1);
+            Py_END_ALLOW_THREADS
+            if (r != PY_LOCK_INTR) break;
+            if (Py_MakePendingCalls() < 0) return -1; /* a handler raised: as threading.Lock, give up */
+            if (timeout_us > 0) {
+                timeout_us = (PY_TIMEOUT_T)((deadline - mono_ns()) / 1000);
+                if (timeout_us <= 0) { r = PyThread_acquire_lock_timed(l->lock, 0, 0); break; }
+            }
+        }
+    }
+    if (r != PY_LOCK_ACQUIRED) return 0;
+    l->held = 1;
+    return 1;
+}
+
+static void lock_give(Lock *l) {
+    l->held = 0;
+    PyThread_release_lock(l->lock);
+}
+
+static PyObject *lock_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) {
+    if (PyTuple_GET_SIZE(args) || (kwargs && PyDict_GET_SIZE(kwargs))) {
+        PyErr_SetString(PyExc_TypeError, "Lock() takes no arguments");
+        return NULL;
+    }
+    Lock *l = (Lock *)type->tp_alloc(type, 0);
+    if (l == NULL) return NULL;
+    l->lock = PyThread_allocate_lock();
+    l->held = 0;
+    if (l->lock == NULL) {
+        Py_DECREF(l);
+        PyErr_SetString(PyExc_MemoryError, "cannot allocate a lock");
+        return NULL;
+    }
+    return (PyObject *)l;
+}
+
+static void lock_dealloc(Lock *l) {
+    if (l->lock != NULL) {
+        if (l->held) PyThread_release_lock(l->lock);
+        PyThread_free_lock(l->lock);
+    }
+    Py_TYPE(l)->tp_free((PyObject *)l);
+}
+
+/* acquire(blocking=True, timeout=-1) -> bool, with threading.Lock's argument rules */
+static PyObject *lock_acquire(Lock *l, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
+    static const char *const params[] = {"blocking", "timeout"};
+    PyObject *a[2] = {NULL, NULL};
+    if (nargs > 2) {
+        PyErr_Format(PyExc_TypeError, "acquire() takes at most 2 arguments (%zd given)", nargs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < nargs; i++) a[i] = args[i];
+    for (Py_ssize_t k = 0; kwnames != NULL && k < PyTuple_GET_SIZE(kwnames); k++) {
+        PyObject *key = PyTuple_GET_ITEM(kwnames, k);
+        int i = PyUnicode_CompareWithASCIIString(key, params[0]) == 0 ? 0
+              : PyUnicode_CompareWithASCIIString(key, params[1]) == 0 ? 1 : -1;
+        if (i < 0 || a[i] != NULL) {
+            PyErr_Format(PyExc_TypeError, i < 0 ? "acquire() got an unexpected keyword argument '%U'"
+                                                : "acquire() got multiple values for argument '%U'", key);
+            return NULL;
+        }
+        a[i] = args[nargs + k];
+    }
+    int blocking = a[0] == NULL ? 1 : PyObject_IsTrue(a[0]);
+    if (blocking < 0) return NULL;
+    double timeout = -1.0;
+    if (a[1] != NULL) {
+        timeout = PyFloat_AsDouble(a[1]);
+        if (timeout == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    if (!blocking && timeout != -1.0) {
+        PyErr_SetString(PyExc_ValueError, "can't specify a timeout for a non-blocking call");
+        return NULL;
+    }
+    if (timeout < 0 && timeout != -1.0) {
+        PyErr_SetString(PyExc_ValueError, "timeout value must be a non-negative number");
+        return NULL;
+    }
+    if (timeout * 1e6 > (double)PY_TIMEOUT_MAX) {
+        PyErr_SetString(PyExc_OverflowError, "timeout value is too large");
+        return NULL;
+    }
+    PY_TIMEOUT_T us = !blocking ? 0 : timeout < 0 ? -1 : (PY_TIMEOUT_T)(timeout * 1e6);
+    int r = lock_take(l, us);
+    if (r < 0) return NULL;
+    return PyBool_FromLong(r);
+}
+
+static PyObject *lock_enter(Lock *l, PyObject *unused) {
+    (void)unused;
+    int r = lock_take(l, -1);
+    if (r < 0) return NULL;
+    return PyBool_FromLong(r);
+}
+
+static PyObject *lock_release(Lock *l, PyObject *unused) {
+    (void)unused;
+    if (!l->held) {
+        PyErr_SetString(PyExc_RuntimeError, "release unlocked lock");
+        return NULL;
+    }
+    lock_give(l);
+    Py_RETURN_NONE;
+}
+
+static PyObject *lock_exit(Lock *l, PyObject *const *args, Py_ssize_t nargs) {
+    (void)args;
+    (void)nargs;
+    return lock_release(l, NULL);
+}
+
+static PyObject *lock_locked(Lock *l, PyObject *unused) {
+    (void)unused;
+    return PyBool_FromLong(l->held);
+}
+
+static PyMethodDef lock_methods[] = {
+    {"acquire", (PyCFunction)(void (*)(void))lock_acquire, METH_FASTCALL | METH_KEYWORDS,
+     "acquire(blocking=True, timeout=-1) -> bool, as threading.Lock's"},
+    {"release", (PyCFunction)lock_release, METH_NOARGS, "release(), as threading.Lock's"},
+    {"locked", (PyCFunction)lock_locked, METH_NOARGS, "locked() -> bool"},
+    {"__enter__", (PyCFunction)lock_enter, METH_NOARGS, "acquire()"},
+    {"__exit__", (PyCFunction)(void (*)(void))lock_exit, METH_FASTCALL, "release()"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject LockType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "dsim._wire.Lock",
+    .tp_basicsize = sizeof(Lock),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Lock(): threading.Lock's API in C, for a bus's Writer",
+    .tp_new = lock_new,
+    .tp_dealloc = (destructor)lock_dealloc,
+    .tp_methods = lock_methods,
+};
+
 /* Bus's write state: the objects Bus.write_many's Python path stores into, and the lock and condition it
  * holds while it does (see writer()) */
 typedef struct {
     PyObject_HEAD
     PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories;
-    PyObject *acquire, *release, *notify_all; /* of the bus's lock and of its condition on that lock */
+    PyObject *lock, *notify_all; /* the bus's Lock, and its condition's notify_all */
     PyObject *python;                          /* the Python write_many: for any write C leaves to it */
     Py_ssize_t waiting;                        /* threads in wait(): notify only when someone listens */
 } Writer;
@@ -705,30 +862,17 @@ done:
 /* commit_pairs with the bus's lock held, and its waiters woken after a write */
 static int commit_locked(Writer *w, PyObject *const *names, PyObject *const *values, Py_ssize_t n, PyObject *t_obj,
                          PyObject **seq_out) {
-    PyObject *got = PyObject_CallNoArgs(w->acquire);
-    if (got == NULL) return -1;
-    Py_DECREF(got);
+    if (lock_take((Lock *)w->lock, -1) < 0) return -1;
     int ok = commit_pairs(w, names, values, n, t_obj, seq_out);
     if (ok == 1 && w->waiting > 0) {
         PyObject *r = PyObject_CallNoArgs(w->notify_all);
+        if (r == NULL) { /* stored, but the caller learns of the error */
+            for (Py_ssize_t k = 0; k < n; k++) Py_DECREF(seq_out[k]);
+            ok = -1;
+        }
         Py_XDECREF(r);
-        if (r == NULL) ok = -1; /* stored, but the caller learns of the error */
-        if (ok < 0)
-            for (Py_ssize_t k = 0; k < n; k++) Py_DECREF(seq_out[k]);
     }
-    PyObject *type, *value, *tb; /* the release must run whatever failed before it */
-    PyErr_Fetch(&type, &value, &tb);
-    PyObject *r = PyObject_CallNoArgs(w->release);
-    if (r == NULL) {
-        if (ok == 1)
-            for (Py_ssize_t k = 0; k < n; k++) Py_DECREF(seq_out[k]);
-        Py_XDECREF(type);
-        Py_XDECREF(value);
-        Py_XDECREF(tb);
-        return -1;
-    }
-    Py_DECREF(r);
-    PyErr_Restore(type, value, tb);
+    lock_give((Lock *)w->lock);
     return ok;
 }
 
@@ -825,8 +969,8 @@ static PyObject *writer_retarget(Writer *w, PyObject *const *args, Py_ssize_t na
     Py_RETURN_NONE;
 }
 
-#define WRITER_REFS(X) X(plans) X(inc) X(seqs) X(table) X(pending) X(stream_list) X(histories) X(acquire) \
-    X(release) X(notify_all) X(python)
+#define WRITER_REFS(X) X(plans) X(inc) X(seqs) X(table) X(pending) X(stream_list) X(histories) X(lock) \
+    X(notify_all) X(python)
 
 static int writer_traverse(Writer *w, visitproc visit, void *arg) {
 #define VISIT(f) Py_VISIT(w->f);
@@ -879,6 +1023,10 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (!take_args("writer", args, nargs, "didddldooo", &plans, &inc, &seqs, &table, &pending, &stream_list,
                    &histories, &lock, &cond, &python))
         return NULL;
+    if (!Py_IS_TYPE(lock, &LockType)) {
+        PyErr_Format(PyExc_TypeError, "writer() argument 8 must be a dsim._wire.Lock, not %.50s", Py_TYPE(lock)->tp_name);
+        return NULL;
+    }
     if (!PyCallable_Check(python)) { PyErr_SetString(PyExc_TypeError, "writer() argument 10 must be callable"); return NULL; }
     Writer *w = PyObject_GC_New(Writer, &WriterType);
     if (w == NULL) return NULL;
@@ -886,10 +1034,9 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     PyObject **fields[] = {&w->plans, &w->inc, &w->seqs, &w->table, &w->pending, &w->stream_list, &w->histories};
     for (int i = 0; i < 7; i++) *fields[i] = Py_NewRef(objs[i]);
     w->python = Py_NewRef(python);
+    w->lock = Py_NewRef(lock);
     w->waiting = 0;
-    w->acquire = PyObject_GetAttrString(lock, "acquire");
-    w->release = w->acquire == NULL ? NULL : PyObject_GetAttrString(lock, "release");
-    w->notify_all = w->release == NULL ? NULL : PyObject_GetAttrString(cond, "notify_all");
+    w->notify_all = PyObject_GetAttrString(cond, "notify_all");
     PyObject_GC_Track(w);
     if (w->notify_all == NULL) { Py_DECREF(w); return NULL; }
     return (PyObject *)w;
@@ -1061,6 +1208,8 @@ PyMODINIT_FUNC PyInit__wire(void) {
     s_append = PyUnicode_InternFromString("append");
     if (s_append == NULL) return NULL;
     import_array();
-    if (PyType_Ready(&WriterType) < 0) return NULL;
-    return PyModule_Create(&module);
+    if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddObjectRef(m, "Lock", (PyObject *)&LockType) < 0) Py_CLEAR(m);
+    return m;
 }

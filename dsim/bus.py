@@ -175,7 +175,7 @@ class Bus:
         self.rx = RxStats()
         self.tx_frames = 0
 
-        self._lock = threading.Lock()
+        self._lock = threading.Lock() if codec.native is None else codec.native.Lock()  # C: see the writer below
         self._changed = threading.Condition(self._lock)
         self._send_lock = threading.Lock()
         # name -> (value, t_ns, seq, incarnation, rx_ns), a Sample's fields: a plain tuple costs a third of a Sample to

@@ -459,6 +459,47 @@ def test_the_c_writes_take_their_arguments_as_the_python_ones():
     assert bc._seq["me.x"] == 4
 
 
+@pytest.mark.parametrize("make", [threading.Lock, lambda: rx.Lock()], ids=["threading", "C"])
+def test_the_c_lock_behaves_as_threadings(make):
+    lock = make()
+    assert lock.acquire() and lock.locked() and not lock.acquire(False) and not lock.acquire(timeout=0.01)
+    got = []
+    t = threading.Thread(target=lambda: got.append(lock.acquire(timeout=10)))  # waits with the GIL released
+    t.start()
+    lock.release()
+    t.join(timeout=10)
+    assert got == [True] and lock.locked()
+    lock.release()
+    with lock:
+        assert lock.locked()
+    assert not lock.locked()
+    for bad, exc in (({"blocking": False, "timeout": 1}, ValueError), ({"timeout": -2}, ValueError),
+                     ({"timeout": "x"}, TypeError), ({"wait": 1}, TypeError)):
+        with pytest.raises(exc):
+            lock.acquire(**bad)
+    with pytest.raises(RuntimeError):
+        lock.release()
+
+
+def test_a_condition_waits_and_wakes_on_the_c_lock():
+    cond = threading.Condition(rx.Lock())
+    box = []
+    def waiter():
+        with cond:
+            box.append(cond.wait_for(lambda: len(box) == 1, timeout=10))
+    t = threading.Thread(target=waiter)
+    t.start()
+    with cond:
+        box.append("set")
+        cond.notify_all()
+    t.join(timeout=10)
+    assert box == ["set", True]
+    with cond:
+        assert not cond.wait(timeout=0.01)  # a timed-out wait gives the lock back taken
+    with pytest.raises(RuntimeError):
+        cond.notify()  # not held
+
+
 def test_a_c_write_wakes_a_thread_waiting_for_it():
     b = writer()
     got = []
