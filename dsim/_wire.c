@@ -600,6 +600,39 @@ typedef struct {
     int stream;
 } Write;
 
+/* the arguments of a Python signature of n parameters, by position or keyword, into out[]: the first
+ * `required` must be given, any other not given is `dflt`; a TypeError as Python's when they do not fit */
+static int take_params(const char *fn, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames,
+                       const char *const *params, Py_ssize_t n, Py_ssize_t required, PyObject *dflt,
+                       PyObject **out) {
+    if (nargs > n) {
+        PyErr_Format(PyExc_TypeError, "%s() takes at most %zd arguments (%zd given)", fn, n, nargs);
+        return 0;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = i < nargs ? args[i] : NULL;
+    Py_ssize_t nkw = kwnames == NULL ? 0 : PyTuple_GET_SIZE(kwnames);
+    for (Py_ssize_t k = 0; k < nkw; k++) {
+        PyObject *key = PyTuple_GET_ITEM(kwnames, k);
+        Py_ssize_t i = 0;
+        while (i < n && PyUnicode_CompareWithASCIIString(key, params[i]) != 0) i++;
+        if (i == n || out[i] != NULL) {
+            PyErr_Format(PyExc_TypeError, i == n ? "%s() got an unexpected keyword argument '%U'"
+                                                 : "%s() got multiple values for argument '%U'", fn, key);
+            return 0;
+        }
+        out[i] = args[nargs + k];
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (out[i] != NULL) continue;
+        if (i < required) {
+            PyErr_Format(PyExc_TypeError, "%s() missing required argument '%s'", fn, params[i]);
+            return 0;
+        }
+        out[i] = dflt;
+    }
+    return 1;
+}
+
 /* Lock: threading.Lock's API in C (acquire(blocking=True, timeout=-1), release(), locked(), with), which
  * threading.Condition takes as its lock, and which a Writer takes and gives back without a Python-level call:
  * threading.Lock's acquire parses its arguments by keyword, two calls a write were a tenth of its work */
@@ -665,23 +698,8 @@ static void lock_dealloc(Lock *l) {
 /* acquire(blocking=True, timeout=-1) -> bool, with threading.Lock's argument rules */
 static PyObject *lock_acquire(Lock *l, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
     static const char *const params[] = {"blocking", "timeout"};
-    PyObject *a[2] = {NULL, NULL};
-    if (nargs > 2) {
-        PyErr_Format(PyExc_TypeError, "acquire() takes at most 2 arguments (%zd given)", nargs);
-        return NULL;
-    }
-    for (Py_ssize_t i = 0; i < nargs; i++) a[i] = args[i];
-    for (Py_ssize_t k = 0; kwnames != NULL && k < PyTuple_GET_SIZE(kwnames); k++) {
-        PyObject *key = PyTuple_GET_ITEM(kwnames, k);
-        int i = PyUnicode_CompareWithASCIIString(key, params[0]) == 0 ? 0
-              : PyUnicode_CompareWithASCIIString(key, params[1]) == 0 ? 1 : -1;
-        if (i < 0 || a[i] != NULL) {
-            PyErr_Format(PyExc_TypeError, i < 0 ? "acquire() got an unexpected keyword argument '%U'"
-                                                : "acquire() got multiple values for argument '%U'", key);
-            return NULL;
-        }
-        a[i] = args[nargs + k];
-    }
+    PyObject *a[2];
+    if (!take_params("acquire", args, nargs, kwnames, params, 2, 0, NULL, a)) return NULL;
     int blocking = a[0] == NULL ? 1 : PyObject_IsTrue(a[0]);
     if (blocking < 0) return NULL;
     double timeout = -1.0;
@@ -762,8 +780,8 @@ typedef struct {
     PyObject_HEAD
     PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories;
     PyObject *lock, *notify_all; /* the bus's Lock, and its condition's notify_all */
-    PyObject *python;                          /* the Python write_many: for any write C leaves to it */
-    Py_ssize_t waiting;                        /* threads in wait(): notify only when someone listens */
+    PyObject *python;            /* the Python write_many: for any write C leaves to it */
+    Py_ssize_t waiting;          /* threads in wait(): notify only when someone listens */
 } Writer;
 
 /* Bus.write_many's checks and Bus._commit in one, for n (name, value) pairs under the bus's lock: every value
@@ -876,41 +894,11 @@ static int commit_locked(Writer *w, PyObject *const *names, PyObject *const *val
     return ok;
 }
 
-/* the arguments of a Python signature (name, ...) whose last parameter defaults to None, by position or keyword,
- * into out[]; a TypeError as Python's when they do not fit */
-static int take_params(const char *fn, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames,
-                       const char *const *params, Py_ssize_t n, PyObject **out) {
-    if (nargs > n) {
-        PyErr_Format(PyExc_TypeError, "%s() takes at most %zd arguments (%zd given)", fn, n, nargs);
-        return 0;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) out[i] = i < nargs ? args[i] : NULL;
-    Py_ssize_t nkw = kwnames == NULL ? 0 : PyTuple_GET_SIZE(kwnames);
-    for (Py_ssize_t k = 0; k < nkw; k++) {
-        PyObject *key = PyTuple_GET_ITEM(kwnames, k);
-        Py_ssize_t i = 0;
-        while (i < n && PyUnicode_CompareWithASCIIString(key, params[i]) != 0) i++;
-        if (i == n || out[i] != NULL) {
-            PyErr_Format(PyExc_TypeError, i == n ? "%s() got an unexpected keyword argument '%U'"
-                                                 : "%s() got multiple values for argument '%U'", fn, key);
-            return 0;
-        }
-        out[i] = args[nargs + k];
-    }
-    if (out[n - 1] == NULL) out[n - 1] = Py_None;
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (out[i] == NULL) {
-            PyErr_Format(PyExc_TypeError, "%s() missing required argument '%s'", fn, params[i]);
-            return 0;
-        }
-    return 1;
-}
-
 /* Bus.write(name, value, t_ns=None): one value; its seq */
 static PyObject *writer_write(Writer *w, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
     static const char *const params[] = {"name", "value", "t_ns"};
     PyObject *a[3], *seq;
-    if (!take_params("write", args, nargs, kwnames, params, 3, a)) return NULL;
+    if (!take_params("write", args, nargs, kwnames, params, 3, 2, Py_None, a)) return NULL;
     int ok = commit_locked(w, a, a + 1, 1, a[2], &seq);
     if (ok == 1) return seq;
     if (ok < 0) return NULL;
@@ -930,7 +918,7 @@ static PyObject *writer_write(Writer *w, PyObject *const *args, Py_ssize_t nargs
 static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
     static const char *const params[] = {"values", "t_ns"};
     PyObject *a[2];
-    if (!take_params("write_many", args, nargs, kwnames, params, 2, a)) return NULL;
+    if (!take_params("write_many", args, nargs, kwnames, params, 2, 1, Py_None, a)) return NULL;
     if (!PyDict_Check(a[0])) return PyObject_Vectorcall(w->python, a, 2, NULL);
     Py_ssize_t n = PyDict_GET_SIZE(a[0]), pos = 0, k = 0;
     PyObject *names[MAX_ENTRIES], *values[MAX_ENTRIES], *seqs[MAX_ENTRIES];
