@@ -16,11 +16,11 @@
  * sender's frames name the same variables in the same order, so an entry's name is mostly the str already
  * there (its hash known, the table's and the plans' key itself: interned), not a new one to decode and hash.
  *
- * writer(plans, incarnation, seqs, table, pending_state, pending_stream, histories, lock, condition, python)
+ * writer(plans, incarnation, table, pending_state, pending_stream, histories, lock, condition, python)
  * makes a bus's write path, whose write(name, value, t_ns=None) and write_many(values, t_ns=None) are
  * Bus.write and Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float,
  * int or bool scalar of its spec's exact Python type), then stored, with the bus's lock held, with the next
- * seqs in the table and the next frame. They too are all or nothing: a value of any other type, a blob, a
+ * seqs (each one past its table row's) in the table and the next frame. They too are all or nothing: a value of any other type, a blob, a
  * str, a value a rule refuses, a name that is not an output, and nothing is written; they call `python`
  * (Bus's Python write_many) with the values instead, which writes them or refuses with its message. Bound
  * to the bus as its write, it is one call from the process's step to the stored value: at 50 writes a ms,
@@ -778,7 +778,8 @@ static PyTypeObject LockType = {
  * holds while it does (see writer()) */
 typedef struct {
     PyObject_HEAD
-    PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories;
+    PyObject *plans, *inc, *table, *pending, *stream_list, *histories;
+    int64_t incarnation;         /* inc's value */
     PyObject *lock, *notify_all; /* the bus's Lock, and its condition's notify_all */
     PyObject *python;            /* the Python write_many: for any write C leaves to it */
     Py_ssize_t waiting;          /* threads in wait(): notify only when someone listens */
@@ -808,11 +809,16 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
     for (; got < n; got++) {
         Write *e = &wr[got];
         PyObject *plan = PyDict_GetItemWithError(w->plans, names[got]);
-        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(w->seqs, names[got]);
-        if (last == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN) { PyErr_Clear(); goto done; }
-        int overflow;
-        e->seq = PyLong_AsLongLongAndOverflow(last, &overflow) + 1;
-        if (overflow || PyErr_Occurred()) { PyErr_Clear(); goto done; }
+        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(w->table, names[got]);
+        if (plan == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN || PyErr_Occurred()) {
+            PyErr_Clear();
+            goto done;
+        }
+        /* the seq after the row's: none yet is seq 0; a row of another incarnation, or a seq at int64's end, is
+         * for Python to judge */
+        e->seq = 0;
+        if (last != NULL && (row_seq(last, w->incarnation, &e->seq) != 1 || e->seq == INT64_MAX)) goto done;
+        e->seq++;
         int ok;
         if (PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)) <= A_B1) {
             ok = encode_array(plan, values[got], &e->value, &e->wired);
@@ -842,7 +848,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
             PyTuple_SET_ITEM(entry, 2, Py_NewRef(t));
             PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
         }
-        int bad = entry == NULL || PyDict_SetItem(w->seqs, name, seq) || PyDict_SetItem(w->table, name, row_);
+        int bad = entry == NULL || PyDict_SetItem(w->table, name, row_);
         if (!bad && e->stream) {
             PyObject *history = PyDict_GetItemWithError(w->histories, name);
             bad = history == NULL || PyList_Append(w->stream_list, entry);
@@ -957,7 +963,7 @@ static PyObject *writer_retarget(Writer *w, PyObject *const *args, Py_ssize_t na
     Py_RETURN_NONE;
 }
 
-#define WRITER_REFS(X) X(plans) X(inc) X(seqs) X(table) X(pending) X(stream_list) X(histories) X(lock) \
+#define WRITER_REFS(X) X(plans) X(inc) X(table) X(pending) X(stream_list) X(histories) X(lock) \
     X(notify_all) X(python)
 
 static int writer_traverse(Writer *w, visitproc visit, void *arg) {
@@ -1007,20 +1013,28 @@ static PyTypeObject WriterType = {
 
 static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    PyObject *plans, *inc, *seqs, *table, *pending, *stream_list, *histories, *lock, *cond, *python;
-    if (!take_args("writer", args, nargs, "didddldooo", &plans, &inc, &seqs, &table, &pending, &stream_list,
-                   &histories, &lock, &cond, &python))
+    PyObject *plans, *inc, *table, *pending, *stream_list, *histories, *lock, *cond, *python;
+    if (!take_args("writer", args, nargs, "diddldooo", &plans, &inc, &table, &pending, &stream_list, &histories,
+                   &lock, &cond, &python))
         return NULL;
-    if (!Py_IS_TYPE(lock, &LockType)) {
-        PyErr_Format(PyExc_TypeError, "writer() argument 8 must be a dsim._wire.Lock, not %.50s", Py_TYPE(lock)->tp_name);
+    int overflow;
+    int64_t incarnation = PyLong_AsLongLongAndOverflow(inc, &overflow);
+    if (overflow || PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_OverflowError, "writer() argument 2 (incarnation) must fit in int64");
         return NULL;
     }
-    if (!PyCallable_Check(python)) { PyErr_SetString(PyExc_TypeError, "writer() argument 10 must be callable"); return NULL; }
+    if (!Py_IS_TYPE(lock, &LockType)) {
+        PyErr_Format(PyExc_TypeError, "writer() argument 7 must be a dsim._wire.Lock, not %.50s", Py_TYPE(lock)->tp_name);
+        return NULL;
+    }
+    if (!PyCallable_Check(python)) { PyErr_SetString(PyExc_TypeError, "writer() argument 9 must be callable"); return NULL; }
     Writer *w = PyObject_GC_New(Writer, &WriterType);
     if (w == NULL) return NULL;
-    PyObject *objs[] = {plans, inc, seqs, table, pending, stream_list, histories};
-    PyObject **fields[] = {&w->plans, &w->inc, &w->seqs, &w->table, &w->pending, &w->stream_list, &w->histories};
-    for (int i = 0; i < 7; i++) *fields[i] = Py_NewRef(objs[i]);
+    PyObject *objs[] = {plans, inc, table, pending, stream_list, histories};
+    PyObject **fields[] = {&w->plans, &w->inc, &w->table, &w->pending, &w->stream_list, &w->histories};
+    for (int i = 0; i < 6; i++) *fields[i] = Py_NewRef(objs[i]);
+    w->incarnation = incarnation;
     w->python = Py_NewRef(python);
     w->lock = Py_NewRef(lock);
     w->waiting = 0;
@@ -1030,26 +1044,59 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return (PyObject *)w;
 }
 
-/* msgpack of a frame, in the canonical form msgpack-python's Packer(use_bin_type=True) gives; with buf NULL it
- * only counts the bytes (the first of two passes) */
+/* msgpack of a frame, in the canonical form msgpack-python's Packer(use_bin_type=True) gives, packed in one pass:
+ * into `stack` while it fits, then into a heap buffer that doubles; `failed` once memory ran out */
+#define WR_STACK 16384
 typedef struct {
     unsigned char *buf;
-    Py_ssize_t n;
+    Py_ssize_t n, cap;
+    int failed;
+    unsigned char stack[WR_STACK];
 } Wr;
 
-static void put(Wr *w, const void *p, Py_ssize_t n) {
-    if (w->buf) memcpy(w->buf + w->n, p, n);
+static void wr_init(Wr *w) {
+    w->buf = w->stack;
+    w->n = 0;
+    w->cap = WR_STACK;
+    w->failed = 0;
+}
+
+static void wr_free(Wr *w) {
+    if (w->buf != w->stack) PyMem_Free(w->buf);
+}
+
+/* a buffer with room for n more bytes (not inline: the rare case) */
+static void grow(Wr *w, Py_ssize_t n) {
+    Py_ssize_t cap = w->cap;
+    while (n > cap - w->n) {
+        if (cap > PY_SSIZE_T_MAX / 2) { w->failed = 1; return; }
+        cap *= 2;
+    }
+    unsigned char *buf = PyMem_Malloc((size_t)cap);
+    if (buf == NULL) { w->failed = 1; return; }
+    memcpy(buf, w->buf, (size_t)w->n);
+    wr_free(w);
+    w->buf = buf;
+    w->cap = cap;
+}
+
+/* inline, as the small puts below: a frame is a few puts of a few bytes for each entry, where calls cost more
+ * than the copies */
+static inline void put(Wr *w, const void *p, Py_ssize_t n) {
+    if (n > w->cap - w->n) grow(w, n);
+    if (w->failed) return;
+    memcpy(w->buf + w->n, p, (size_t)n);
     w->n += n;
 }
 
-static void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
+static inline void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
     unsigned char b[9];
     b[0] = head;
     for (int i = 0; i < n; i++) b[1 + i] = (unsigned char)(v >> (8 * (n - 1 - i)));
     put(w, b, 1 + n);
 }
 
-static void put_int(Wr *w, int64_t v) {
+static inline void put_int(Wr *w, int64_t v) {
     if (v >= 0) {
         if (v <= 0x7f) { unsigned char c = (unsigned char)v; put(w, &c, 1); }
         else if (v <= 0xff) put_be(w, 0xcc, v, 1);
@@ -1065,13 +1112,13 @@ static void put_int(Wr *w, int64_t v) {
     }
 }
 
-static void put_array(Wr *w, Py_ssize_t n) {
+static inline void put_array(Wr *w, Py_ssize_t n) {
     if (n < 16) { unsigned char c = (unsigned char)(0x90 | n); put(w, &c, 1); }
     else if (n <= 0xffff) put_be(w, 0xdc, n, 2);
     else put_be(w, 0xdd, n, 4);
 }
 
-static void put_str(Wr *w, const char *s, Py_ssize_t n) {
+static inline void put_str(Wr *w, const char *s, Py_ssize_t n) {
     if (n < 32) { unsigned char c = (unsigned char)(0xa0 | n); put(w, &c, 1); }
     else if (n <= 0xff) put_be(w, 0xd9, n, 1);
     else if (n <= 0xffff) put_be(w, 0xda, n, 2);
@@ -1156,18 +1203,12 @@ static PyObject *frame(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     PyObject *head[5], *state, *stream;
     if (!take_args("frame", args, nargs, "uiiiidl", &head[0], &head[1], &head[2], &head[3], &head[4], &state, &stream))
         return NULL;
-    Wr w = {NULL, 0};
-    if (!put_frame(&w, head, state, stream)) Py_RETURN_NONE;
-    PyObject *out = PyBytes_FromStringAndSize(NULL, w.n);
-    if (out == NULL) return NULL;
-    Py_ssize_t n = w.n;
-    w.buf = (unsigned char *)PyBytes_AS_STRING(out);
-    w.n = 0;
-    if (!put_frame(&w, head, state, stream) || w.n != n) { /* a value changed under us: cannot be */
-        Py_DECREF(out);
-        PyErr_SetString(PyExc_RuntimeError, "frame entries changed while they were packed");
-        return NULL;
-    }
+    Wr w;
+    wr_init(&w);
+    PyObject *out;
+    if (!put_frame(&w, head, state, stream)) out = Py_NewRef(Py_None);
+    else out = w.failed ? PyErr_NoMemory() : PyBytes_FromStringAndSize((const char *)w.buf, w.n);
+    wr_free(&w);
     return out;
 }
 
@@ -1182,7 +1223,7 @@ static PyMethodDef methods[] = {
     {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all,"
      " live, names) -> changed, or None for the Python path"},
     {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
-    {"writer", (PyCFunction)(void (*)(void))writer, METH_FASTCALL, "writer(plans, incarnation, seqs, table, pending_state,"
+    {"writer", (PyCFunction)(void (*)(void))writer, METH_FASTCALL, "writer(plans, incarnation, table, pending_state,"
      " pending_stream, histories, lock, condition, python_write_many) -> Writer"},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, "frame(process, incarnation, frame_seq, t_ns, flags, state, stream) -> the frame's"
      " bytes, or None for msgpack-python"},

@@ -182,7 +182,6 @@ class Bus:
         # build, and most stored values are overwritten unread
         self._table: dict[str, tuple] = {}
         self._owner: dict[str, str] = {}  # remote variable -> owning process
-        self._seq: dict[str, int] = {name: 0 for name in self.outputs}
         self._pending_state: dict[str, tuple] = {}
         self._pending_stream: list[tuple] = []
         self._pending_blob: dict[str, tuple] = {}
@@ -194,7 +193,7 @@ class Bus:
         # write_many: one C call from the step to the stored value
         self._writer = None if codec.native is None else codec.native.writer(
             {n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}, self.incarnation,
-            self._seq, self._table, self._pending_state, self._pending_stream, self._history, self._lock,
+            self._table, self._pending_state, self._pending_stream, self._history, self._lock,
             self._changed, self._write_python)
         if self._writer is not None:
             self.write, self.write_many = self._writer.write, self._writer.write_many
@@ -302,11 +301,13 @@ class Bus:
         seqs = []
         with self._lock:
             # locals: this loop runs for every variable written, often thousands of times a second; the pending
-            # dict is taken under the lock, which _send() holds while it swaps in a new one
-            last, table, pending, inc = self._seq, self._table, self._pending_state, self.incarnation
+            # dict is taken under the lock, which _send() holds while it swaps in a new one. An output's seq is
+            # one past its table row's (only this process stores its outputs' rows: _discover refuses a second
+            # owner), 1 for its first write
+            table, pending, inc = self._table, self._pending_state, self.incarnation
             for name, kind, v, wired in checked:
-                seq = last[name] + 1
-                last[name] = seq
+                row = table.get(name)
+                seq = 1 if row is None else row[2] + 1
                 seqs.append(seq)
                 table[name] = (v, t, seq, inc, mono)
                 if kind == "state":

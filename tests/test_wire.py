@@ -357,7 +357,7 @@ def same_entries(x, y) -> bool:
 
 
 def same_writer(bc: Bus, bp: Bus) -> bool:
-    return (same_rows(bc._table, bp._table) and bc._seq == bp._seq
+    return (same_rows(bc._table, bp._table)
             and bc._pending_state.keys() == bp._pending_state.keys()
             and same_entries(list(bc._pending_state.values()), list(bp._pending_state.values()))
             and same_entries(bc._pending_stream, bp._pending_stream) and same_entries(bc._pending_blob, bp._pending_blob)
@@ -456,7 +456,7 @@ def test_the_c_writes_take_their_arguments_as_the_python_ones():
         for b in (bc, bp):
             with pytest.raises(TypeError):
                 call(b)
-    assert bc._seq["me.x"] == 4
+    assert bc._table["me.x"][2] == 4  # the seqs were stored by C
 
 
 @pytest.mark.parametrize("make", [threading.Lock, lambda: rx.Lock()], ids=["threading", "C"])
@@ -582,7 +582,7 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
 
 @pytest.mark.parametrize("call", [
     lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
-    lambda: rx.writer({}, "1", {}, {}, {}, [], {}, None, None, len), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
+    lambda: rx.writer({}, "1", {}, {}, [], {}, None, None, len), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), ()),
 ])
