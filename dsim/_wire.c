@@ -596,6 +596,7 @@ static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
 typedef struct {
     PyObject *value; /* new reference: the table's value */
     PyObject *wired; /* new reference: the frame's */
+    PyObject *old;   /* new reference (or NULL): the table's row before */
     int64_t seq;
     int stream;
 } Write;
@@ -785,6 +786,28 @@ typedef struct {
     Py_ssize_t waiting;          /* threads in wait(): notify only when someone listens */
 } Writer;
 
+/* the table's row of name set to (value, t, seq, incarnation, mono). In place when no one but the table and
+ * the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL none can take
+ * it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their result tuples
+ * so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else a new row */
+static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, PyObject *t, PyObject *seq,
+                     PyObject *mono) {
+    if (old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5) {
+        PyObject *items[5] = {value, t, seq, w->inc, mono};
+        for (int i = 0; i < 5; i++) {
+            PyObject *before = PyTuple_GET_ITEM(old, i);
+            PyTuple_SET_ITEM(old, i, Py_NewRef(items[i]));
+            Py_DECREF(before); /* after the new item is in: the row is whole whatever its release does */
+        }
+        if (!PyObject_GC_IsTracked(old)) PyObject_GC_Track(old); /* the collector untracks rows of plain numbers */
+        return 0;
+    }
+    PyObject *r = row(value, t, seq, w->inc, mono);
+    int bad = r == NULL || PyDict_SetItem(w->table, name, r);
+    Py_XDECREF(r);
+    return bad ? -1 : 0;
+}
+
 /* Bus.write_many's checks and Bus._commit in one, for n (name, value) pairs under the bus's lock: every value
  * encoded, then stored with the next seqs (new references in seq_out). 1 when stored, 0 when Python must take
  * the writes (nothing stored), -1 on an exception */
@@ -828,6 +851,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         }
         if (ok < 0) result = -1;
         if (ok != 1) goto done;
+        e->old = Py_XNewRef(last);
         e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
     }
     /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
@@ -840,15 +864,15 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         Write *e = &wr[stored];
         PyObject *name = names[stored];
         PyObject *seq = PyLong_FromLongLong(e->seq);
-        PyObject *row_ = seq == NULL ? NULL : row(e->value, t, seq, w->inc, mono);
-        PyObject *entry = row_ == NULL ? NULL : PyTuple_New(4);
+        int bad = seq == NULL || store_row(w, name, e->old, e->value, t, seq, mono) < 0;
+        PyObject *entry = bad ? NULL : PyTuple_New(4);
         if (entry != NULL) {
             PyTuple_SET_ITEM(entry, 0, Py_NewRef(name));
             PyTuple_SET_ITEM(entry, 1, Py_NewRef(seq));
             PyTuple_SET_ITEM(entry, 2, Py_NewRef(t));
             PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
         }
-        int bad = entry == NULL || PyDict_SetItem(w->table, name, row_);
+        bad = bad || entry == NULL;
         if (!bad && e->stream) {
             PyObject *history = PyDict_GetItemWithError(w->histories, name);
             bad = history == NULL || PyList_Append(w->stream_list, entry);
@@ -860,7 +884,6 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         } else if (!bad) {
             bad = PyDict_SetItem(w->pending, name, entry);
         }
-        Py_XDECREF(row_);
         Py_XDECREF(entry);
         if (bad) {
             Py_XDECREF(seq);
@@ -877,6 +900,7 @@ done:
     for (Py_ssize_t k = 0; k < got; k++) {
         Py_DECREF(wr[k].value);
         Py_DECREF(wr[k].wired);
+        Py_XDECREF(wr[k].old);
     }
     Py_XDECREF(t);
     Py_XDECREF(mono);

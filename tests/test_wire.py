@@ -445,6 +445,22 @@ def test_any_writes_leave_both_paths_with_the_same_table_and_frame(writes, data)
         write_each_both(bc, bp, values)
 
 
+def test_a_row_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
+    bc, _ = writers()
+    bc.write("me.x", 0.5, t_ns=1)
+    held = bc._table["me.x"]
+    bc.write("me.x", 0.25, t_ns=2)
+    assert held == (0.5, 1, 1, bc.incarnation, held[4])  # a reader's row stays as it read it
+    row = bc._table["me.x"]
+    assert row[:3] == (0.25, 2, 2)
+    address = id(row)
+    del row, held
+    bc.write_many({"me.x": 0.125, "me.k": 3}, t_ns=3)  # no one holds it: the same tuple, its items new
+    row = bc._table["me.x"]
+    assert id(row) == address and row[:4] == (0.125, 3, 3, bc.incarnation) and gc.is_tracked(row)
+    assert bc.read("me.x").value == 0.125 and bc._pending_state["me.x"][:3] == ("me.x", 3, 3)
+
+
 def test_the_c_writes_take_their_arguments_as_the_python_ones():
     bc, bp = writers()
     for b in (bc, bp):
