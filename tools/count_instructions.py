@@ -1,0 +1,111 @@
+#!/usr/bin/env python3
+"""Instructions a tick of the 50-variable writer costs, by callgrind: load-independent, unlike CPU %.
+
+    python tools/count_instructions.py [--ticks 1000] [--json]
+
+bench_bus's sync50 steps without zenoh: a Bus (not opened) of 50 float64 state outputs whose publisher is a
+no-op, and for each step the same tick in a function: `write` (50 Bus.write + end_step), `write_many` (one
+Bus.write_many of 50 + end_step), `plain` (bench_bus's baseline: the same 50 values, their entries and
+codec.encode_frame of them, put), and `write_only` / `write_many_only` (without end_step). Each step runs
+twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and then 0 or --ticks
+ticks; the difference over --ticks is one tick's instructions, the interpreter's start and imports cancelled.
+Needs valgrind (e.g. `apt install valgrind`)."""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+STEPS = ("write", "write_many", "plain", "write_only", "write_many_only")
+WARM_UP = 200
+
+
+def child(step: str, ticks: int) -> None:
+    """Run one step's ticks (under callgrind)."""
+    from dsim import codec
+    from dsim.bus import Bus
+    from dsim.spec import Var
+
+    names = [f"s50w.x{k:02d}" for k in range(50)]
+    bus = Bus("count", "s50w", outputs=[Var(n) for n in names])
+    bus._pub = type("NoPub", (), {"put": lambda self, payload: None})()
+    counter = itertools.count()
+
+    def writes(v: float) -> None:
+        write = bus.write
+        for j, n in enumerate(names):
+            write(n, v + j)
+
+    def many(v: float) -> None:
+        bus.write_many({n: v + j for j, n in enumerate(names)})
+
+    def plain(v: float) -> None:
+        k = next(counter)
+        values = {n: v + j for j, n in enumerate(names)}
+        t = time.time_ns()
+        bus._pub.put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
+
+    def stepped(write):
+        def tick(v: float) -> None:
+            write(v)
+            bus._budget, bus._budget_t = 2.0, -1e9  # the rate budget always allows a frame: one per tick
+            bus.end_step()
+        return tick
+
+    tick = {"write": stepped(writes), "write_many": stepped(many), "plain": plain, "write_only": writes,
+            "write_many_only": many}[step]
+    for i in range(WARM_UP + ticks):
+        tick(float(i))
+
+
+def count(step: str, ticks: int) -> int:
+    """callgrind's instruction total of one child run."""
+    out = subprocess.run(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
+                          __file__, "--child", step, str(ticks)], capture_output=True, text=True,
+                         env={**os.environ, "PYTHONHASHSEED": "0", "OPENBLAS_NUM_THREADS": "1"})
+    m = re.search(r"Collected : (\d+)", out.stderr)
+    if out.returncode != 0 or m is None:
+        raise RuntimeError(f"callgrind of {step} failed (rc {out.returncode}):\n{out.stderr[-2000:]}")
+    return int(m.group(1))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ticks", type=int, default=1000, help="ticks counted (default 1000)")
+    ap.add_argument("--steps", nargs="+", choices=STEPS, default=list(STEPS))
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--child", nargs=2, metavar=("STEP", "TICKS"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        child(a.child[0], int(a.child[1]))
+        return 0
+    if shutil.which("valgrind") is None:
+        print("count_instructions: valgrind is not installed (apt install valgrind)", file=sys.stderr)
+        return 2
+    if a.ticks < 1:
+        print(f"count_instructions: --ticks {a.ticks} must be >= 1", file=sys.stderr)
+        return 2
+    from dsim import codec
+    per_tick = {}
+    for step in a.steps:
+        if not a.json:
+            print(f"{step} ...", file=sys.stderr, flush=True)
+        per_tick[step] = round((count(step, a.ticks) - count(step, 0)) / a.ticks)
+    result = {"instructions_per_tick": per_tick, "ticks": a.ticks,
+              "dsim_hot_paths": "Python" if codec.native is None else "C (dsim/_wire.c)"}
+    print(json.dumps(result) if a.json else "\n".join(f"{k:16} {v:>8}" for k, v in per_tick.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
