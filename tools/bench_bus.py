@@ -128,18 +128,20 @@ def start_after(sync: Sync, tick: Callable[[], bool]) -> float:
 
 
 def timed_loop(rate: float, seconds: float, step: Callable[[], Any]) -> tuple[dict[str, Any], np.ndarray]:
-    """step() on a RateLoop for `seconds`: CPU % of one core over the window and every tick's lateness (ns),
-    as RateLoop.wait() measured it (read from its ring buffer after each tick, so none is overwritten)."""
+    """step() on a RateLoop for `seconds`: CPU % of one core over the window (the process's, and of it the
+    loop's own thread's: the rest is zenoh's threads and the bus's) and every tick's lateness (ns), as
+    RateLoop.wait() measured it (read from its ring buffer after each tick, so none is overwritten)."""
     loop = RateLoop(rate)
     late: list[float] = []
-    w0, c0 = time.perf_counter(), time.process_time()
+    w0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
     end = w0 + seconds
     while loop.wait() < end:
         late.append(loop.lateness[(loop.ticks - 1) % len(loop.lateness)])
         step()
         loop.step_done()
-    w1, c1 = time.perf_counter(), time.process_time()
+    w1, c1, m1 = time.perf_counter(), time.process_time(), time.thread_time()
     stats = {"cpu_pct": round(100.0 * (c1 - c0) / (w1 - w0), 2), "cpu_s": c1 - c0, "wall_s": w1 - w0,
+             "cpu_main_pct": round(100.0 * (m1 - m0) / (w1 - w0), 2), "main_cpu_s": m1 - m0,
              "cpu_us_per_tick": round(1e6 * (c1 - c0) / max(1, len(late)), 1), "ticks": len(late),
              "overruns": loop.overruns, "skipped": loop.skipped}
     return stats, np.asarray(late) * 1e9
@@ -388,8 +390,10 @@ def pooled(rounds: list[tuple[dict[str, Any], np.ndarray, list[int]]]) -> dict[s
     """One sync50 step's rounds as one window: CPU over their summed time, every tick's lateness, and the
     rounds' wall-clock windows (ns), by which the reader's samples are told apart."""
     cpu, wall = sum(s["cpu_s"] for s, _, _ in rounds), sum(s["wall_s"] for s, _, _ in rounds)
+    main = sum(s["main_cpu_s"] for s, _, _ in rounds)
     ticks = sum(s["ticks"] for s, _, _ in rounds)
-    return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_pct_rounds": [s["cpu_pct"] for s, _, _ in rounds],
+    return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_main_pct": round(100.0 * main / wall, 2),
+            "cpu_pct_rounds": [s["cpu_pct"] for s, _, _ in rounds],
             "cpu_us_per_tick": round(1e6 * cpu / max(1, ticks), 1), "ticks": ticks,
             **{k: sum(s[k] for s, _, _ in rounds) for k in ("overruns", "skipped", "tx_frames")},
             "lateness_us": dist_us(np.concatenate([late for _, late, _ in rounds])),
@@ -631,7 +635,8 @@ NOTES = [
     "steps of --seconds/2 each: 50 bus.write calls + end_step; one bus.write_many of 50 + end_step; and, as the "
     "baseline, building the same 50 values and putting the frame write_many would send (codec.encode_frame of "
     "the same entries) with a plain zenoh publisher (DATA_HIGH/DROP) to a plain subscriber in the reader. The "
-    "steps take turns in SYNC50_ROUNDS rounds (cpu_pct over all of a step's rounds, cpu_pct_rounds each); one "
+    "steps take turns in SYNC50_ROUNDS rounds (cpu_pct over all of a step's rounds, cpu_pct_rounds each; "
+    "cpu_main_pct the loop's own thread, by time.thread_time(): the rest is zenoh's threads and the bus's); one "
     "reader process subscribed to s50w.* does nothing else (its cpu_pct is over all three steps).",
     "idle: two dsim.runtime.Process subclasses run through Process.serve() (health thread included, it writes "
     "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven "
