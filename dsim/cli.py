@@ -131,7 +131,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     if not host.processes:
         raise CliError(f"host {host.name} in {cfg.path} has no processes")
     try:
-        return Launcher(cfg, host, fork=not args.spawn).run()
+        return Launcher(cfg, host, fork=not args.spawn, resume=args.resume).run()
     except LaunchError as exc:
         raise CliError(str(exc)) from None
 
@@ -348,6 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("hosts_file", nargs="?", help="hosts file (same as -f)")
     p.add_argument("--spawn", action="store_true",
                    help="start each process as a new interpreter, not from the fork server (slower restarts)")
+    p.add_argument("--resume", metavar="RUN",
+                   help="take up an unfinished experiment run where an earlier launch left it (its id in the "
+                        "optimiser's runs_dir, or its folder): the processes see it as $DSIM_RESUME")
     p.set_defaults(fn=cmd_up)
     p = sub.add_parser("secrets", parents=[common], help="make a lab's users, passwords and certificates")
     p.add_argument("hosts_file", nargs="?", help="hosts file (same as -f)")

@@ -40,9 +40,10 @@ class Launcher:
     """Starts every process of one host and keeps them running by their restart policy."""
 
     def __init__(self, cfg: Config, host: Host, out: IO[str] = sys.stdout, echo: bool = True,
-                 fork: bool = True) -> None:
+                 fork: bool = True, resume: str | None = None) -> None:
         """fork: start the processes from a fork server (dsim/forkserver.py) that has imported their modules,
-        so that a restart takes a fraction of a second; else each is a fresh interpreter."""
+        so that a restart takes a fraction of a second; else each is a fresh interpreter. resume: a run of an
+        earlier launch for the processes to take up (`dsim up --resume`), passed on as $DSIM_RESUME."""
         self.cfg = cfg
         self.fork = fork
         self.server: ForkServer | None = None
@@ -56,6 +57,7 @@ class Launcher:
         self.router: zenoh.Session | None = None
         # this launch, for a restarted process to find what its crashed predecessor left (the optimiser's run)
         self.launch = f"{host.name}-{os.getpid()}-{time.time_ns()}"
+        self.resume = resume
 
     def say(self, who: str, line: str) -> None:
         with self._print_lock:
@@ -85,7 +87,8 @@ class Launcher:
 
     def _start(self, child: Child) -> None:
         conf = child.conf
-        env = {**self._env(), "DSIM_LAUNCH": self.launch, "DSIM_RESTART": str(child.restarts)}
+        env = {**self._env(), "DSIM_LAUNCH": self.launch, "DSIM_RESTART": str(child.restarts),
+               **({"DSIM_RESUME": self.resume} if self.resume else {})}
         child.popen = None
         if self.server is not None:
             try:

@@ -8,10 +8,14 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
+from dsim import journal
 from dsim.recording import read_recording
 from processes.optimiser.matrix import MatrixError, parse_matrix
+from processes.optimiser.process import Optimiser
 from processes.optimiser.reduction import ZeroDrift
+from tests.conftest import wait_for
 from tests.test_rig import TWINS
 
 TINY = """\
@@ -25,6 +29,9 @@ phases:
   - wandering: {samples: 8, seed: 3, fraction: 0.5}
   - optimisation: {CLt: 0.5, samples: 2}
 """
+
+
+SHORT = TINY.replace("wandering: {samples: 8,", "wandering: {samples: 4,").replace("samples: 2}", "samples: 1}")
 
 
 def experiment(tmp_path, matrix: str, twins: str, control: str, extra: str = "") -> str:
@@ -86,6 +93,59 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     assert "optimiser: done" in out and " crashed" not in out, out[out.find(" crashed") - 2000:][:6000]  # none died
     recorded = read_recording(str(run / "recording.mcap"))  # moved into the run when the session stopped
     assert len(recorded["opt.sample"]) == taught and len(recorded["balance.F"]) > 1000 * 0.4 * 16
+
+
+def test_a_run_stopped_with_its_launch_is_taken_up_by_dsim_up_resume(up, tmp_path):
+    assert parse_matrix(yaml.safe_load(SHORT)).samples == 11
+    runs = tmp_path / "runs"
+    hosts = experiment(tmp_path, SHORT, TWINS, "stale_s: 0.5")
+
+    def recorded() -> int:  # lines, not journal.read: that cuts off a line the optimiser is writing
+        return sum(p.read_bytes().count(b"\n") for p in runs.glob("*/samples.jsonl"))
+
+    first = up(hosts, session="resume")
+    wait_for(lambda: recorded() >= 7, 120, interval=0.2, what="7 samples\n" + first.output())
+    first.stop()
+    (run,) = [d for d in runs.iterdir() if d.is_dir()]
+    before, info = journal.read(run / "samples.jsonl"), journal.load(run / "run.json")
+    assert "finished" not in info
+    again = up(hosts, session="resume", args=("--resume", run.name))
+    assert again.proc.wait(timeout=180) == 0, again.output()
+    assert f"resuming run {run.name} at sample {len(before)}/11" in again.output()
+    samples = journal.read(run / "samples.jsonl")
+    assert [s["i"] for s in samples] == list(range(11)) and samples[:len(before)] == before  # none lost or repeated
+    resumed = journal.load(run / "run.json")
+    assert resumed["finished"] and resumed["launches"] == [info["launch"]] != [resumed["launch"]]
+    # the rig was started afresh: zeroed before the new launch's first sample, and its samples have the drift
+    # of its own zeros only
+    new = [z for z in journal.read(run / "zeros.jsonl") if z["launch"] == resumed["launch"]]
+    assert new and new[0]["before_sample"] == len(before)
+    for s in samples[len(before):]:
+        drift = ZeroDrift(3)
+        for z in new:
+            if z["before_sample"] <= s["i"]:
+                drift.add(z["t"], z["F"])
+        assert s["F_zero"] == pytest.approx(drift.offset(s["t_average"]).tolist())
+    assert (run / "report.md").is_file() and (run / "recording-2.mcap").is_file()
+
+
+def test_resume_refuses_a_finished_run_another_matrix_and_a_name_with_no_run(tmp_path):
+    runs = tmp_path / "runs"
+    (runs / "a").mkdir(parents=True)
+    opt = object.__new__(Optimiser)  # _named_run needs only the params and the matrix
+    opt.p, opt.matrix = {"matrix": "tiny.yaml"}, parse_matrix(yaml.safe_load(TINY))
+    journal.dump(runs / "a" / "run.json", {"launch": "L1", "matrix": opt.matrix.source})
+    assert opt._named_run("a", runs, "L2") == runs / "a"
+    assert journal.load(runs / "a" / "run.json") == {"launch": "L2", "launches": ["L1"], "matrix": opt.matrix.source}
+    assert opt._named_run(str(runs / "a"), runs, "L2") == runs / "a"  # a folder too; this launch's already
+    with pytest.raises(ValueError, match="--resume b: no run there"):
+        opt._named_run("b", runs, "L2")
+    journal.dump(runs / "a" / "run.json", {"matrix": opt.matrix.source, "finished": "2026-12-24T12:00:00"})
+    with pytest.raises(ValueError, match="--resume a: that run finished at 2026-12-24T12:00:00"):
+        opt._named_run("a", runs, "L2")
+    journal.dump(runs / "a" / "run.json", {"matrix": {"name": "other"}})
+    with pytest.raises(ValueError, match="--resume a: that run's test matrix is not tiny.yaml's"):
+        opt._named_run("a", runs, "L2")
 
 
 @pytest.mark.parametrize("data, message", [

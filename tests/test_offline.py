@@ -15,7 +15,7 @@ from processes.optimiser.wander import wander
 from processes.windtunnel.plant import Plant
 from tools.bench_optimiser import plant_samples
 from tools.predict_offline import main as predict_offline
-from tools.predict_offline import ideal, read_recording, read_run, write_run
+from tools.predict_offline import ideal, read_recording, read_run, rezero, write_run
 
 from .conftest import wait_for
 from .test_rbf import polar
@@ -131,6 +131,27 @@ def test_a_run_directorys_readings_are_reduced_again_with_the_drift_through_all_
     np.testing.assert_allclose(as_recorded.y, [[0.0, 0.0]] * 2 + [[r["CL"], r["CD"]] for r in records[2:]])
     with pytest.raises(ValueError, match="zeros must be 'all' or 'online', got 'some'"):
         read_run(tmp_path, zeros="some")
+
+
+def test_a_run_taken_up_by_a_new_launch_is_re_zeroed_with_a_drift_for_each_launch(tmp_path):
+    """`dsim up --resume`: the second launch's balance started afresh, its zero jumped; each launch's samples
+    get the line through that launch's zeros."""
+    drift, q, area = np.array([1e-3, 2e-3, 0.0]), 137.0, 0.54
+    zero = {"A": lambda t: drift * t, "B": lambda t: np.array([-0.5, 0.3, 0.0]) + drift * (t - 120.0)}
+    zeros = [{"zero": k + 1, "t": t, "F": zero[launch](t).tolist(), "before_sample": before, "launch": launch}
+             for k, (t, before, launch) in enumerate([(0.0, 0, "A"), (50.0, 1, "A"), (100.0, 2, "A"),
+                                                      (120.0, 3, "B"), (150.0, 3, "B"), (200.0, 4, "B")])]
+    records, truth = [], []
+    for i, (t, launch) in enumerate([(10.0, "A"), (60.0, "A"), (110.0, "A"), (140.0, "B"), (210.0, "B")]):
+        F_true = np.array([1.0 + i, 20.0 + 5 * i, 0.1])
+        truth.append(coefficients(F_true[0], F_true[1], 2.0, q, area))
+        F = F_true + zero[launch](t)
+        records.append({"i": i, "phase": "wandering", "psi": 0.5, "alpha": 2.0, "u_cmd": [0.0] * 5, "CL": 0.0,
+                        "CD": 0.0, "F": F.tolist(), "F_zero": [0.0] * 3, "t_average": t, "q": q})
+    got = rezero(records, zeros, 1.5, area)
+    np.testing.assert_allclose([[r["CL"], r["CD"]] for r in got], np.array(truth), atol=1e-12)
+    one = rezero(records, [z | {"launch": None} for z in zeros], 1.5, area)  # as one drift: the jump is in it
+    assert not np.allclose([[r["CL"], r["CD"]] for r in one], np.array(truth), atol=1e-3)
 
 
 def test_plant_data_is_compared_with_the_true_optimum(tmp_path, capsys):

@@ -313,6 +313,21 @@ def test_zero_drift_line_averages_the_scatter_of_many_zeros():
     assert abs(drift.offset(T[-1])[0] - (0.05 + 1e-4 * T[-1])) < 0.04
 
 
+def test_zero_drift_after_a_restart_counts_only_the_zeros_after_it_once_there_is_one():
+    drift = ZeroDrift(1)
+    for t in (0.0, 100.0, 200.0):
+        drift.add(t, [1e-3 * t])
+    drift.restart()
+    drift.restart()  # twice before a zero: one new segment
+    assert drift.offset(300.0) == pytest.approx([0.3])  # no zero since: the segment before
+    drift.add(300.0, [-0.5])  # the balance started afresh
+    assert drift.rate() == [0.0] and drift.offset(400.0) == pytest.approx([-0.5])
+    for t in (350.0, 400.0):
+        drift.add(t, [-0.5 + 2e-3 * (t - 300.0)])
+    assert drift.rate() == pytest.approx([2e-3]) and drift.offset(500.0) == pytest.approx([-0.1])
+    assert drift.starts == [0, 3] and len(drift.t) == 6
+
+
 @pytest.mark.parametrize("t, F, message", [(np.nan, [0, 0, 0], "finite"), (1.0, [0, np.inf, 0], "finite"),
                                            (1.0, [0, 0], "size")])
 def test_zero_drift_refuses_a_bad_zero(t, F, message):

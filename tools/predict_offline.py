@@ -136,12 +136,17 @@ def rezero(records: list[dict], zeros: list[dict], eps: float, area: float) -> l
     less the balance's zero at their time by a ZeroDrift of all of the run's wind-off zeros: online, each
     sample had only the zeros before it, so until the third the drift was a mean, and after it a line
     extrapolated (the 2026-12-24 protocol, 30 s averages and a zero every 11 minutes: CD up to 0.0013 off).
-    Baseline samples get alpha = psi + eps, as the misalignment estimate eps re-reduced them."""
-    drift = ZeroDrift(3)
-    for z in zeros:
-        drift.add(z["t"], z["F"])
+    Baseline samples get alpha = psi + eps, as the misalignment estimate eps re-reduced them. A run taken up
+    by a new launch (`dsim up --resume`) has a drift of its own for each launch's zeros and samples."""
+    launches = [z.get("launch") for z in zeros]
+    drifts = {}
+    for z, launch in zip(zeros, launches):
+        drifts.setdefault(launch, ZeroDrift(3)).add(z["t"], z["F"])
     out = []
     for s in records:
+        # the launch of the last zero before the sample (the first zero's, for a sample before any)
+        k = max([j for j, z in enumerate(zeros) if z.get("before_sample", 0) <= s.get("i", 0)], default=0)
+        drift = drifts.get(launches[k] if zeros else None, ZeroDrift(3))
         F = np.add(s["F"], s["F_zero"]) - drift.offset(s["t_average"])
         alpha = s["psi"] + eps if s["phase"] == "baseline" else s["alpha"]
         CL, CD = coefficients(F[0], F[1], alpha, s["q"], area)

@@ -17,7 +17,8 @@ zeros.jsonl, baseline.json, misalignment.json, wandering-<k>.json, training.json
 and, at the end, its report (report.py). The optimiser never reads truth.*.
 
 Crashes lose nothing (issue 8): every record is journalled (journal.py) as it is made, and an optimiser
-that `dsim up` restarts resumes the unfinished run of its launch at the sample it was taking. The
+that `dsim up` restarts resumes the unfinished run of its launch at the sample it was taking; a new launch
+takes up a run that an earlier one left unfinished with `dsim up --resume RUN`. The
 trainer gets every recorded sample again (it keeps each sample id once), a zero cut short is taken
 again with the wind set point it saved, and an average during which the rig was disturbed (a safe
 state, the controller holding, the wind's set point written, a pause in balance.F: a process restarting)
@@ -144,9 +145,12 @@ class Optimiser(Process):
 
     # --- resuming after a crash
     def _resumable(self) -> Path | None:
-        """The unfinished run of this launch that a crashed optimiser left, when `dsim up` restarted us."""
+        """The run `dsim up --resume RUN` names, else the unfinished run of this launch that a crashed optimiser
+        left, when `dsim up` restarted us."""
         launch = os.environ.get("DSIM_LAUNCH")
         runs = Path(self.p["runs_dir"])
+        if os.environ.get("DSIM_RESUME"):
+            return self._named_run(os.environ["DSIM_RESUME"], runs, launch)
         if not (launch and int(os.environ.get("DSIM_RESTART", "0")) > 0 and runs.is_dir()):
             return None
         for d in sorted(runs.iterdir(), reverse=True):
@@ -155,18 +159,41 @@ class Optimiser(Process):
                 return d
         return None
 
+    def _named_run(self, name: str, runs: Path, launch: str | None) -> Path:
+        """The unfinished run `name` (an id in runs, or a folder), made this launch's; ValueError naming what
+        is wrong with it otherwise."""
+        d = Path(name) if Path(name).is_dir() else runs / name
+        run = journal.load(d / "run.json")
+        if run is None:
+            raise ValueError(f"--resume {name}: no run there (no {d / 'run.json'})")
+        if "finished" in run:
+            raise ValueError(f"--resume {name}: that run finished at {run['finished']}")
+        if run["matrix"] != self.matrix.source:
+            raise ValueError(f"--resume {name}: that run's test matrix is not {self.p['matrix']}'s")
+        if run.get("launch") != launch:  # a restart later in this launch finds it as its own
+            journal.dump(d / "run.json", {**run, "launch": launch,
+                                          "launches": [*run.get("launches", []), run.get("launch")]})
+        return d
+
     def _restore(self) -> None:
         """Take up the run in self.dir: its samples, zeros, eps and the wind's set point."""
         self.samples = journal.read(self.dir / "samples.jsonl")
         self.count = len(self.samples)
         zeros = journal.read(self.dir / "zeros.jsonl")
-        for z in zeros:
+        for k, z in enumerate(zeros):
+            if k and z.get("launch") != zeros[k - 1].get("launch"):
+                self.drift.restart()
             self.drift.add(z["t"], np.array(z["F"]))
+        # a launch since the last zero started the rig afresh (`dsim up --resume`): its zero may have jumped
+        relaunched = bool(zeros) and zeros[-1].get("launch") != os.environ.get("DSIM_LAUNCH")
+        if relaunched:
+            self.drift.restart()
         wind = journal.load(self.dir / "wind.json") or {}
         cut = wind.get("zero", 0) > len(zeros)  # a zero begun and not recorded: the wind may still be off
         self.V_on = wind["V_on"] if cut else None
-        if self.matrix.zero is not None:  # a zero cut short is taken again before the next sample
-            self.since_zero = self.matrix.zero.every if cut or not zeros else self.count - zeros[-1]["before_sample"]
+        if self.matrix.zero is not None:  # a zero cut short, or a rig started afresh, is zeroed before the next sample
+            fresh = cut or not zeros or relaunched
+            self.since_zero = self.matrix.zero.every if fresh else self.count - zeros[-1]["before_sample"]
         mis = journal.load(self.dir / "misalignment.json")
         self.eps = mis["eps"] if mis else 0.0
         self.say(f"resuming run {self.dir.name} at sample {self.count}/{self.matrix.samples} "
@@ -383,7 +410,7 @@ class Optimiser(Process):
         self.drift.add(m["t"], m["F"])
         self.since_zero, self.V_on = 0, None
         record = {"zero": len(self.drift.t), "t": m["t"], "F": m["F"].tolist(), "F_se": m["F_se"].tolist(),
-                  "V": m["V"], "before_sample": self.count}
+                  "V": m["V"], "before_sample": self.count, "launch": os.environ.get("DSIM_LAUNCH")}
         journal.append(self.dir / "zeros.jsonl", record)
         self.say(f"wind-off zero {len(self.drift.t)}: F = [{', '.join(f'{v:+.3f}' for v in m['F'])}] "
                  f"± [{', '.join(f'{v:.3f}' for v in m['F_se'])}] (V {m['V']:.2f} m/s)")

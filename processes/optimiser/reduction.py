@@ -115,15 +115,17 @@ class ZeroDrift:
     scatter. Per channel, `offset(t)` is the least-squares line through the zeros when its slope is
     significant (|slope| > `t_min` standard errors, which needs 3 zeros or more), else their mean: a
     slope that the zeros' scatter could have made, extrapolated to the samples after the last zero, would
-    add more error than the drift it corrects.
+    add more error than the drift it corrects. `restart()` begins a new segment, for a balance whose zero
+    may have jumped (started afresh): from then on only the zeros after it count, once there is one.
     """
 
     def __init__(self, channels: int = 3, t_min: float = 2.0) -> None:
         if channels < 1 or not t_min >= 0:
             raise ValueError(f"channels = {channels} must be >= 1 and t_min = {t_min} >= 0")
         self.channels, self.t_min = channels, t_min
-        self.t: list[float] = []
+        self.t: list[float] = []  # every zero, of every segment
         self.F: list[np.ndarray] = []
+        self.starts: list[int] = [0]  # the index of each segment's first zero
 
     def add(self, t: float, F) -> None:
         """A wind-off zero: time t (s, any clock the samples share) and the averaged reading (channels,)."""
@@ -133,11 +135,21 @@ class ZeroDrift:
         self.t.append(float(t))
         self.F.append(F)
 
+    def restart(self) -> None:
+        """A new segment: the zeros so far no longer count once a zero follows."""
+        if self.starts[-1] < len(self.t):
+            self.starts.append(len(self.t))
+
+    def _in_use(self) -> tuple[np.ndarray, np.ndarray]:
+        """The zeros that count: the last segment's, or the one's before it until it has a zero."""
+        k = self.starts[-1] if self.starts[-1] < len(self.t) or len(self.starts) == 1 else self.starts[-2]
+        return np.array(self.t[k:]), np.array(self.F[k:])
+
     def rate(self) -> np.ndarray:
         """(channels,) the drift per second in use: the line's slope where it is significant, else 0."""
-        if len(self.t) < 3:
+        T, F = self._in_use()
+        if len(T) < 3:
             return np.zeros(self.channels)
-        T, F = np.array(self.t), np.array(self.F)
         dt = T - T.mean()
         sxx = float(dt @ dt)
         if sxx == 0:
@@ -149,10 +161,10 @@ class ZeroDrift:
 
     def offset(self, t: float) -> np.ndarray:
         """(channels,) the zero at time t: zeros before any zero is taken."""
-        if not self.t:
+        T, F = self._in_use()
+        if not len(T):
             return np.zeros(self.channels)
-        T = np.array(self.t)
-        return np.array(self.F).mean(axis=0) + self.rate() * (float(t) - T.mean())
+        return F.mean(axis=0) + self.rate() * (float(t) - T.mean())
 
 
 @dataclass(frozen=True)

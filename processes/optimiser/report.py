@@ -525,14 +525,17 @@ def _fig14(run: Run, best: dict[str, dict], groups: dict[float, list[dict]], tru
 
 
 def _zero_summary(zeros: list[dict]) -> dict | None:
-    """The wind-off zeros: how many, their first and last readings and the drift of the line through them."""
+    """The wind-off zeros: how many, their first and last readings and the drift of the line through them
+    (through the last launch's, for a run taken up by `dsim up --resume`: its balance was started afresh)."""
     if not zeros:
         return None
     drift = ZeroDrift(3)
     for z in zeros:
-        drift.add(z["t"], z["F"])
+        if z.get("launch") == zeros[-1].get("launch"):
+            drift.add(z["t"], z["F"])
     return {"count": len(zeros), "F_first": zeros[0]["F"], "F_last": zeros[-1]["F"],
-            "span_s": zeros[-1]["t"] - zeros[0]["t"], "rate_per_s": drift.rate().tolist()}
+            "span_s": zeros[-1]["t"] - zeros[0]["t"], "rate_per_s": drift.rate().tolist(),
+            "launches": len({z.get("launch") for z in zeros})}
 
 
 def _fig_zero(zeros: list[dict], samples: list[dict], path: Path) -> str:
@@ -690,9 +693,11 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
         md += ["", "## Balance zero (wind-off zeros)", "",
                f"{z['count']} wind-off zeros over {z['span_s'] / 60:.1f} min, first [{', '.join(f'{v:+.3f}' for v in z['F_first'])}], "
                f"last [{', '.join(f'{v:+.3f}' for v in z['F_last'])}] N (Fx, Fy, Mz); "
-               + f"drift of the line through them [{rate}] mN/s (0 where the zeros' scatter could have made it). "
-               + "Each sample had the zero of its time, from the zeros before it, taken off before its reduction "
-               + "(reduction.ZeroDrift).",
+               + f"drift of the line through {'the last launch' if z['launches'] > 1 else 'them'} [{rate}] mN/s "
+               + "(0 where the zeros' scatter could have made it). "
+               + "Each sample had the zero of its time, from the zeros before it"
+               + (" of its launch (taken up by `dsim up --resume`, the balance was started afresh)"
+                  if z["launches"] > 1 else "") + ", taken off before its reduction (reduction.ZeroDrift).",
                "", "![Balance zero over the run](fig_zero_drift.png)"]
     md += ["", "## Baseline and wandering (Fig. 12)", ""]
     pol = s["polar"]
