@@ -341,42 +341,51 @@ def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
     return 0
 
 
-def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
-    """50 float64 scalars, all changed every tick: 50 × write, write_many, and the baseline (the frame write_many
-    would send, encoded and put with plain zenoh), --seconds/2 each, taken in turn in SYNC50_ROUNDS rounds so that
-    the machine's drift over the phase weighs on all three alike."""
-    names = [f"s50w.x{k:02d}" for k in range(50)]
-    bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a), outputs=[Var(n) for n in names])
+SYNC50_NAMES = tuple(f"s50w.x{k:02d}" for k in range(50))
+
+
+def sync50_steps(bus: Bus, put: Callable[[bytes], Any], end_step: Callable[[], None]) -> dict[str, Callable[[], Any]]:
+    """The sync50 writer's steps on `bus` (its outputs SYNC50_NAMES), each changing all 50 values: `write` (50
+    bus.write) and `write_many` (one bus.write_many), each then end_step(); `plain_zenoh`, the baseline: the same
+    values, the entries write_many would send and codec.encode_frame of them, given to put."""
     counter = itertools.count()
 
     def each() -> None:
         v = float(next(counter))
-        for j, n in enumerate(names):
+        for j, n in enumerate(SYNC50_NAMES):
             bus.write(n, v + j)
-        bus.end_step()
+        end_step()
 
     def many() -> bool:
         v = float(next(counter))
-        bus.write_many({n: v + j for j, n in enumerate(names)})
-        bus.end_step()
+        bus.write_many({n: v + j for j, n in enumerate(SYNC50_NAMES)})
+        end_step()
         return True
 
     def plain() -> None:
         v, k = float(next(counter)), next(counter)
-        values = {n: v + j for j, n in enumerate(names)}
+        values = {n: v + j for j, n in enumerate(SYNC50_NAMES)}
         t = time.time_ns()
-        zpub.put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
+        put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
 
+    return {"write": each, "write_many": many, "plain_zenoh": plain}
+
+
+def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
+    """50 float64 scalars, all changed every tick: 50 × write, write_many, and the baseline (the frame write_many
+    would send, encoded and put with plain zenoh), --seconds/2 each, taken in turn in SYNC50_ROUNDS rounds so that
+    the machine's drift over the phase weighs on all three alike."""
+    bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a), outputs=[Var(n) for n in SYNC50_NAMES])
     tune()
     bus.open()
     zpub = bus.z.declare_publisher(f"bench/{a.session}/s50z", priority=zenoh.Priority.DATA_HIGH,
                                    congestion_control=zenoh.CongestionControl.DROP)
     try:
-        sleep_until(start_after(sync, many))
-        steps = (("write", each), ("write_many", many), ("plain_zenoh", plain))
-        rounds: dict[str, list[tuple[dict[str, Any], np.ndarray, list[int]]]] = {label: [] for label, _ in steps}
+        steps = sync50_steps(bus, zpub.put, bus.end_step)
+        sleep_until(start_after(sync, steps["write_many"]))
+        rounds: dict[str, list[tuple[dict[str, Any], np.ndarray, list[int]]]] = {label: [] for label in steps}
         for _ in range(SYNC50_ROUNDS):
-            for label, step in steps:
+            for label, step in steps.items():
                 tx0, t0 = bus.tx_frames, time.time_ns()
                 stats, late = timed_loop(a.rate, a.seconds / 2 / SYNC50_ROUNDS, step)
                 rounds[label].append(({**stats, "tx_frames": bus.tx_frames - tx0}, late, [t0, time.time_ns()]))

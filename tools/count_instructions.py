@@ -3,10 +3,10 @@
 
     python tools/count_instructions.py [--ticks 1000] [--json]
 
-bench_bus's sync50 steps without zenoh: a Bus (not opened) of 50 float64 state outputs whose publisher is a
-no-op, and for each step the same tick in a function: `write` (50 Bus.write + end_step), `write_many` (one
-Bus.write_many of 50 + end_step), `plain` (bench_bus's baseline: the same 50 values, their entries and
-codec.encode_frame of them, put), and `write_only` / `write_many_only` (without end_step). Each step runs
+bench_bus's sync50 steps (`bench_bus.sync50_steps`) without zenoh, on a Bus (not opened) of 50 float64 state
+outputs whose publisher is a no-op: `write` (50 Bus.write + end_step), `write_many` (one Bus.write_many of 50 +
+end_step), `plain_zenoh` (the baseline: the same 50 values, their entries and codec.encode_frame of them, put),
+and `write_only` / `write_many_only` (without end_step). Each step runs
 twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and then 0 or --ticks
 ticks; the difference over --ticks is one tick's instructions, the interpreter's start and imports cancelled.
 Needs valgrind (e.g. `apt install valgrind`)."""
@@ -14,58 +14,38 @@ Needs valgrind (e.g. `apt install valgrind`)."""
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import os
 import re
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-STEPS = ("write", "write_many", "plain", "write_only", "write_many_only")
+STEPS = ("write", "write_many", "plain_zenoh", "write_only", "write_many_only")
 WARM_UP = 200
 
 
 def child(step: str, ticks: int) -> None:
-    """Run one step's ticks (under callgrind)."""
-    from dsim import codec
+    """Run one step's ticks (under callgrind): bench_bus's own sync50 steps."""
     from dsim.bus import Bus
     from dsim.spec import Var
+    from tools.bench_bus import SYNC50_NAMES, sync50_steps
 
-    names = [f"s50w.x{k:02d}" for k in range(50)]
-    bus = Bus("count", "s50w", outputs=[Var(n) for n in names])
+    bus = Bus("count", "s50w", outputs=[Var(n) for n in SYNC50_NAMES])
     bus._pub = type("NoPub", (), {"put": lambda self, payload: None})()
-    counter = itertools.count()
 
-    def writes(v: float) -> None:
-        write = bus.write
-        for j, n in enumerate(names):
-            write(n, v + j)
+    def end_step() -> None:
+        bus._budget, bus._budget_t = 2.0, -1e9  # the rate budget always allows a frame: one per tick
+        bus.end_step()
 
-    def many(v: float) -> None:
-        bus.write_many({n: v + j for j, n in enumerate(names)})
-
-    def plain(v: float) -> None:
-        k = next(counter)
-        values = {n: v + j for j, n in enumerate(names)}
-        t = time.time_ns()
-        bus._pub.put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
-
-    def stepped(write):
-        def tick(v: float) -> None:
-            write(v)
-            bus._budget, bus._budget_t = 2.0, -1e9  # the rate budget always allows a frame: one per tick
-            bus.end_step()
-        return tick
-
-    tick = {"write": stepped(writes), "write_many": stepped(many), "plain": plain, "write_only": writes,
-            "write_many_only": many}[step]
-    for i in range(WARM_UP + ticks):
-        tick(float(i))
+    steps = sync50_steps(bus, bus._pub.put, end_step)
+    alone = sync50_steps(bus, bus._pub.put, lambda: None)
+    tick = {**steps, "write_only": alone["write"], "write_many_only": alone["write_many"]}[step]
+    for _ in range(WARM_UP + ticks):
+        tick()
 
 
 def count(step: str, ticks: int) -> int:
