@@ -20,12 +20,13 @@
  * makes a bus's write path, whose write(name, value, t_ns=None) and write_many(values, t_ns=None) are
  * Bus.write and Bus.write_many: every value checked and encoded as Var.encode does (arrays as above; a float,
  * int or bool scalar of its spec's exact Python type), then stored, with the bus's lock held, with the next
- * seqs (each one past its table row's) in the table and the next frame. They too are all or nothing: a value of any other type, a blob, a
- * str, a value a rule refuses, a name that is not an output, and nothing is written; they call `python`
- * (Bus's Python write_many) with the values instead, which writes them or refuses with its message. Bound
- * to the bus as its write, it is one call from the process's step to the stored value: at 50 writes a ms,
- * the Python frames, lock statements and argument passing saved are a third of the writer's CPU. Its lock is
- * a Lock, threading.Lock's API in C, which the bus's threading.Condition and Python code take as theirs.
+ * seqs (each one past its table row's) in the table and the next frame. They too are all or nothing: a value
+ * of any other type, a blob, a str, a value a rule refuses, a name that is not an output, and nothing is
+ * written; they call `python` (Bus's Python write_many) with the values instead, which writes them or
+ * refuses with its message. Bound to the bus as its write, it is one call from the process's step to the
+ * stored value: at 50 writes a ms, the Python frames, lock statements and argument passing saved are a third
+ * of the writer's CPU. Its lock is a Lock, threading.Lock's API in C, which the bus's threading.Condition
+ * and Python code take as theirs.
  *
  * frame(process, incarnation, frame_seq, t_ns, flags, state, stream) is codec.encode_frame of the pending
  * entries (state's values, then the stream list): the bytes msgpack-python packs, or None for a value it

@@ -51,6 +51,15 @@ def experiment(tmp_path, matrix: str, twins: str, control: str, extra: str = "")
     """
 
 
+def zero_taken_off(zeros: list[dict], sample: dict) -> list[float]:
+    """The balance zero the optimiser should have taken off a sample: the drift of the zeros before it."""
+    drift = ZeroDrift(3)
+    for z in zeros:
+        if z["before_sample"] <= sample["i"]:
+            drift.add(z["t"], z["F"])
+    return drift.offset(sample["t_average"]).tolist()
+
+
 def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     runs = tmp_path / "runs"
     # a balance that drifts fast (0.05 N/s: about 2 N over the run) and a tunnel that stops and starts in
@@ -68,10 +77,7 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
     t, Fx = np.array([z["t"] for z in zeros]), np.array([z["F"][0] for z in zeros])
     assert np.polyfit(t, Fx, 1)[0] == pytest.approx(0.05, rel=0.25)  # the zeros see the drift
     for s in samples:  # each sample has the zero of its time, from the zeros before it, taken off
-        drift = ZeroDrift(3)
-        for z in zeros[:sum(z["before_sample"] <= s["i"] for z in zeros)]:
-            drift.add(z["t"], z["F"])
-        assert s["F_zero"] == pytest.approx(drift.offset(s["t_average"]).tolist())
+        assert s["F_zero"] == pytest.approx(zero_taken_off(zeros, s))
     eps = json.loads((run / "misalignment.json").read_text())["eps"]
     assert abs(eps - 1.6) < 0.3  # the turntable twin's hidden eps_true, from 6 points of 0.4 s
     for s in samples[6:]:  # commanded through eps: the table went to alpha - eps
@@ -121,11 +127,7 @@ def test_a_run_stopped_with_its_launch_is_taken_up_by_dsim_up_resume(up, tmp_pat
     new = [z for z in journal.read(run / "zeros.jsonl") if z["launch"] == resumed["launch"]]
     assert new and new[0]["before_sample"] == len(before)
     for s in samples[len(before):]:
-        drift = ZeroDrift(3)
-        for z in new:
-            if z["before_sample"] <= s["i"]:
-                drift.add(z["t"], z["F"])
-        assert s["F_zero"] == pytest.approx(drift.offset(s["t_average"]).tolist())
+        assert s["F_zero"] == pytest.approx(zero_taken_off(new, s))
     assert (run / "report.md").is_file() and (run / "recording-2.mcap").is_file()
 
 
