@@ -307,7 +307,6 @@ static PyObject *value_of(Rd *r, PyObject *payload, PyObject *plan) {
     return NULL;
 }
 
-/* the table's (value, t_ns, seq, incarnation, rx_ns) tuple, with a fresh rx_ns */
 /* a table row (value, t_ns, seq, incarnation, mono_ns) of borrowed objects: the rows of one frame or commit
  * share their time, incarnation and arrival objects instead of each allocating its own */
 static PyObject *row(PyObject *value, PyObject *t, PyObject *seq, PyObject *inc, PyObject *mono) {
@@ -319,12 +318,14 @@ static PyObject *row(PyObject *value, PyObject *t, PyObject *seq, PyObject *inc,
     return r;
 }
 
-/* is the table row of this incarnation: 1 with its seq in *seq, 0 if not (or no row), -1 if its seq is
- * past int64 (stored by the Python path, which takes any msgpack int): then Python must decide */
-static int row_seq(PyObject *old, int64_t incarnation, int64_t *seq) {
+/* is the table row of this incarnation (inc, an int of that value, or NULL): 1 with its seq in *seq, 0 if not
+ * (or no row), -1 if its seq is past int64 (stored by the Python path, which takes any msgpack int): then
+ * Python must decide */
+static int row_seq(PyObject *old, PyObject *inc, int64_t incarnation, int64_t *seq) {
     if (old == NULL || !PyTuple_Check(old) || PyTuple_GET_SIZE(old) != 5) return 0;
-    int overflow;
-    if (PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(old, 3), &overflow) != incarnation || overflow) {
+    int overflow = 0;
+    PyObject *row_inc = PyTuple_GET_ITEM(old, 3); /* most rows hold the writer's own incarnation object */
+    if ((row_inc != inc && PyLong_AsLongLongAndOverflow(row_inc, &overflow) != incarnation) || overflow) {
         PyErr_Clear();
         return 0;
     }
@@ -423,7 +424,7 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
         {  /* a row whose seq is past int64 (the Python path stored it): Python compares with it */
             PyObject *old = PyDict_GetItemWithError(table, e->name);
             if (old == NULL && PyErr_Occurred()) { PyErr_Clear(); goto done; }
-            e->known = row_seq(old, incarnation, &e->old_seq);
+            e->known = row_seq(old, NULL, incarnation, &e->old_seq);
             if (e->known < 0) goto done;
         }
         e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
@@ -462,7 +463,7 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
         PyObject *old = PyDict_GetItemWithError(table, e->name);
         if (old == NULL && PyErr_Occurred()) { result = NULL; goto done; }
         int64_t old_seq = 0;
-        int known = row_seq(old, incarnation, &old_seq);
+        int known = row_seq(old, NULL, incarnation, &old_seq);
         PyObject *t;
         if (known && e->seq <= old_seq) {
             if (e->seq != old_seq) continue;
@@ -524,8 +525,8 @@ done:
     return result;
 }
 
-/* Var.encode of an array: 1 with new references to the table's read-only array and the wire form
- * (msgpack.ExtType) in *arr and *ext, 0 when Python must look at the value, -1 on an exception */
+/* Var.encode of an array: 1 with new references to the table's read-only array and (unless ext is NULL) the
+ * wire form (msgpack.ExtType) in *arr and *ext, 0 when Python must look at the value, -1 on an exception */
 static int encode_array(PyObject *plan, PyObject *value, PyObject **arr, PyObject **ext) {
     long vtype = PyLong_AsLong(PyTuple_GET_ITEM(plan, 0));
     PyObject *shape = PyTuple_GET_ITEM(plan, 8);
@@ -549,6 +550,10 @@ static int encode_array(PyObject *plan, PyObject *value, PyObject **arr, PyObjec
     memcpy(PyBytes_AS_STRING(wire), PyBytes_AS_STRING(prefix), np);
     memcpy(PyBytes_AS_STRING(wire) + np, PyArray_DATA(a), len);
     *arr = view(wire, np, plan);
+    if (ext == NULL) {
+        Py_DECREF(wire); /* the array holds it */
+        return *arr == NULL ? -1 : 1;
+    }
     /* msgpack.ExtType(1, wire) as tuple.__new__ makes it, without ExtType's argument checks */
     *ext = *arr == NULL ? NULL : ((PyTypeObject *)ext_type)->tp_alloc((PyTypeObject *)ext_type, 2);
     if (*ext == NULL) {
@@ -596,7 +601,7 @@ static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
 
 typedef struct {
     PyObject *value; /* new reference: the table's value */
-    PyObject *wired; /* new reference: the frame's */
+    PyObject *wired; /* new reference (or NULL): a stream's entry value; a state's row is its frame entry */
     PyObject *old;   /* new reference (or NULL): the table's row before */
     int64_t seq;
     int stream;
@@ -787,12 +792,13 @@ typedef struct {
     Py_ssize_t waiting;          /* threads in wait(): notify only when someone listens */
 } Writer;
 
-/* the table's row of name set to (value, t, seq, incarnation, mono). In place when no one but the table and
- * the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL none can take
- * it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their result tuples
- * so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else a new row */
+/* the table's row of name set to (value, t, seq, incarnation, mono), borrowed in *stored. In place when no one
+ * but the table and the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL
+ * none can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their
+ * result tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else
+ * a new row */
 static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, PyObject *t, PyObject *seq,
-                     PyObject *mono) {
+                     PyObject *mono, PyObject **stored) {
     if (old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5) {
         PyObject *items[5] = {value, t, seq, w->inc, mono};
         for (int i = 0; i < 5; i++) {
@@ -801,11 +807,13 @@ static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, 
             Py_DECREF(before); /* after the new item is in: the row is whole whatever its release does */
         }
         if (!PyObject_GC_IsTracked(old)) PyObject_GC_Track(old); /* the collector untracks rows of plain numbers */
+        *stored = old;
         return 0;
     }
     PyObject *r = row(value, t, seq, w->inc, mono);
     int bad = r == NULL || PyDict_SetItem(w->table, name, r);
-    Py_XDECREF(r);
+    Py_XDECREF(r); /* the table holds it */
+    *stored = r;
     return bad ? -1 : 0;
 }
 
@@ -841,19 +849,20 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         /* the seq after the row's: none yet is seq 0; a row of another incarnation, or a seq at int64's end, is
          * for Python to judge */
         e->seq = 0;
-        if (last != NULL && (row_seq(last, w->incarnation, &e->seq) != 1 || e->seq == INT64_MAX)) goto done;
+        if (last != NULL && (row_seq(last, w->inc, w->incarnation, &e->seq) != 1 || e->seq == INT64_MAX)) goto done;
         e->seq++;
         int ok;
+        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
+        e->wired = NULL;
         if (PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)) <= A_B1) {
-            ok = encode_array(plan, values[got], &e->value, &e->wired);
+            ok = encode_array(plan, values[got], &e->value, e->stream ? &e->wired : NULL);
         } else {
             ok = encode_scalar(plan, values[got], &e->value);
-            if (ok == 1) e->wired = Py_NewRef(e->value);
+            if (ok == 1 && e->stream) e->wired = Py_NewRef(e->value);
         }
         if (ok < 0) result = -1;
         if (ok != 1) goto done;
         e->old = Py_XNewRef(last);
-        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
     }
     /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
      * object for all */
@@ -863,29 +872,24 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
     if (mono == NULL) goto done;
     for (; stored < n; stored++) {
         Write *e = &wr[stored];
-        PyObject *name = names[stored];
+        PyObject *name = names[stored], *r = NULL;
         PyObject *seq = PyLong_FromLongLong(e->seq);
-        int bad = seq == NULL || store_row(w, name, e->old, e->value, t, seq, mono) < 0;
-        PyObject *entry = bad ? NULL : PyTuple_New(4);
-        if (entry != NULL) {
-            PyTuple_SET_ITEM(entry, 0, Py_NewRef(name));
-            PyTuple_SET_ITEM(entry, 1, Py_NewRef(seq));
-            PyTuple_SET_ITEM(entry, 2, Py_NewRef(t));
-            PyTuple_SET_ITEM(entry, 3, Py_NewRef(e->wired));
-        }
-        bad = bad || entry == NULL;
+        int bad = seq == NULL || store_row(w, name, e->old, e->value, t, seq, mono, &r) < 0;
         if (!bad && e->stream) {
-            PyObject *history = PyDict_GetItemWithError(w->histories, name);
+            PyObject *entry = PyTuple_Pack(4, name, seq, t, e->wired);
+            PyObject *history = entry == NULL ? NULL : PyDict_GetItemWithError(w->histories, name);
             bad = history == NULL || PyList_Append(w->stream_list, entry);
             if (!bad) {
                 PyObject *ok = PyObject_CallMethodOneArg(history, s_append, entry);
                 bad = ok == NULL;
                 Py_XDECREF(ok);
             }
+            Py_XDECREF(entry);
         } else if (!bad) {
-            bad = PyDict_SetItem(w->pending, name, entry);
+            /* the row itself, not an entry: frame() reads its seq, time and value (an array's wire form is the
+             * bytes under it), and a write saves a tuple and its release */
+            bad = PyDict_SetItem(w->pending, name, r);
         }
-        Py_XDECREF(entry);
         if (bad) {
             Py_XDECREF(seq);
             if (!PyErr_Occurred()) PyErr_Format(PyExc_KeyError, "no stream history for %U", name);
@@ -900,7 +904,7 @@ done:
         for (Py_ssize_t k = 0; k < stored; k++) Py_DECREF(seq_out[k]);
     for (Py_ssize_t k = 0; k < got; k++) {
         Py_DECREF(wr[k].value);
-        Py_DECREF(wr[k].wired);
+        Py_XDECREF(wr[k].wired);
         Py_XDECREF(wr[k].old);
     }
     Py_XDECREF(t);
@@ -979,13 +983,23 @@ static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t 
     return out;
 }
 
-/* the next frame's entries are gathered anew: Bus._send swaps in empty ones under the lock */
-static PyObject *writer_retarget(Writer *w, PyObject *const *args, Py_ssize_t nargs) {
-    PyObject *pending, *stream_list;
-    if (!take_args("retarget", args, nargs, "dl", &pending, &stream_list)) return NULL;
+/* the next frame's entries are gathered anew: Bus._send swaps in the empty dict and list this returns, under
+ * the lock. The dict is made for as many entries as the last frame's: one frame after another has the same
+ * outputs, and a dict grown from empty resizes four times on the way to 50 */
+static PyObject *writer_renew(Writer *w, PyObject *unused) {
+    (void)unused;
+    PyObject *pending = _PyDict_NewPresized(PyDict_GET_SIZE(w->pending));
+    PyObject *stream_list = pending == NULL ? NULL : PyList_New(0);
+    if (stream_list == NULL) {
+        Py_XDECREF(pending);
+        return NULL;
+    }
     Py_SETREF(w->pending, Py_NewRef(pending));
     Py_SETREF(w->stream_list, Py_NewRef(stream_list));
-    Py_RETURN_NONE;
+    PyObject *out = PyTuple_Pack(2, pending, stream_list);
+    Py_DECREF(pending);
+    Py_DECREF(stream_list);
+    return out;
 }
 
 #define WRITER_REFS(X) X(plans) X(inc) X(table) X(pending) X(stream_list) X(histories) X(lock) \
@@ -1013,8 +1027,8 @@ static PyMethodDef writer_methods[] = {
     {"write", (PyCFunction)(void (*)(void))writer_write, METH_FASTCALL | METH_KEYWORDS, "write(name, value, t_ns=None) -> seq"},
     {"write_many", (PyCFunction)(void (*)(void))writer_write_many, METH_FASTCALL | METH_KEYWORDS,
      "write_many(values, t_ns=None) -> seqs"},
-    {"retarget", (PyCFunction)(void (*)(void))writer_retarget, METH_FASTCALL,
-     "retarget(pending_state, pending_stream): where the next frame's entries go"},
+    {"renew", (PyCFunction)writer_renew, METH_NOARGS,
+     "renew() -> (pending_state, pending_stream): new empty ones, where the next frame's entries go"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1151,6 +1165,18 @@ static inline void put_str(Wr *w, const char *s, Py_ssize_t n) {
     put(w, s, n);
 }
 
+/* msgpack ext `code` of n (< 2**32) bytes */
+static inline void put_ext(Wr *w, int8_t code, const char *data, Py_ssize_t n) {
+    static const unsigned char fixed[17] = {[1] = 0xd4, [2] = 0xd5, [4] = 0xd6, [8] = 0xd7, [16] = 0xd8};
+    if (n <= 16 && fixed[n]) put(w, &fixed[n], 1);
+    else if (n <= 0xff) put_be(w, 0xc7, n, 1);
+    else if (n <= 0xffff) put_be(w, 0xc8, n, 2);
+    else put_be(w, 0xc9, n, 4);
+    unsigned char cc = (unsigned char)code;
+    put(w, &cc, 1);
+    put(w, data, n);
+}
+
 /* one value of an entry; 0 for a type (or size) left to msgpack-python */
 static int put_value(Wr *w, PyObject *v) {
     if (PyFloat_CheckExact(v)) {
@@ -1181,17 +1207,13 @@ static int put_value(Wr *w, PyObject *v) {
             PyObject *code = PyTuple_GET_ITEM(v, 0);
             long c = PyLong_CheckExact(code) ? PyLong_AsLong(code) : 1000;
             if (c < -128 || c > 127) { PyErr_Clear(); return 0; }
-            static const unsigned char fixed[17] = {[1] = 0xd4, [2] = 0xd5, [4] = 0xd6, [8] = 0xd7, [16] = 0xd8};
-            if (n <= 16 && fixed[n]) put(w, &fixed[n], 1);
-            else if (n <= 0xff) put_be(w, 0xc7, n, 1);
-            else if (n <= 0xffff) put_be(w, 0xc8, n, 2);
-            else put_be(w, 0xc9, n, 4);
-            unsigned char cc = (unsigned char)(int8_t)c;
-            put(w, &cc, 1);
-        } else if (n <= 0xff) put_be(w, 0xc4, n, 1);
-        else if (n <= 0xffff) put_be(w, 0xc5, n, 2);
-        else put_be(w, 0xc6, n, 4);
-        put(w, PyBytes_AS_STRING(data), n);
+            put_ext(w, (int8_t)c, PyBytes_AS_STRING(data), n);
+        } else {
+            if (n <= 0xff) put_be(w, 0xc4, n, 1);
+            else if (n <= 0xffff) put_be(w, 0xc5, n, 2);
+            else put_be(w, 0xc6, n, 4);
+            put(w, PyBytes_AS_STRING(data), n);
+        }
     } else {
         return 0;
     }
@@ -1207,6 +1229,22 @@ static int put_entry(Wr *w, PyObject *e) {
     return put_value(w, name) && put_value(w, seq) && put_value(w, t) && put_value(w, PyTuple_GET_ITEM(e, 3));
 }
 
+/* a pending state's entry: an entry, or the table row (value, t_ns, seq, incarnation, mono_ns) the writer filed
+ * under the name; a row's array is a view of its wire form, msgpack.ExtType(1, the bytes under it) */
+static int put_pending(Wr *w, PyObject *name, PyObject *e) {
+    if (!PyTuple_CheckExact(e) || PyTuple_GET_SIZE(e) != 5) return put_entry(w, e);
+    PyObject *v = PyTuple_GET_ITEM(e, 0), *t = PyTuple_GET_ITEM(e, 1), *seq = PyTuple_GET_ITEM(e, 2);
+    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
+    put_array(w, 4);
+    if (!put_value(w, name) || !put_value(w, seq) || !put_value(w, t)) return 0;
+    if (!PyArray_CheckExact(v)) return put_value(w, v);
+    PyObject *wire = PyArray_BASE((PyArrayObject *)v);
+    if (wire == NULL || !PyBytes_CheckExact(wire)) return 0;
+    if (PyBytes_GET_SIZE(wire) > 0xffffffffLL) return 0;
+    put_ext(w, 1, PyBytes_AS_STRING(wire), PyBytes_GET_SIZE(wire));
+    return 1;
+}
+
 static int put_frame(Wr *w, PyObject *head[5], PyObject *state, PyObject *stream) {
     put_array(w, 7);
     put_int(w, 1); /* codec.VERSION */
@@ -1216,7 +1254,7 @@ static int put_frame(Wr *w, PyObject *head[5], PyObject *state, PyObject *stream
     Py_ssize_t pos = 0;
     PyObject *key, *e;
     while (PyDict_Next(state, &pos, &key, &e))
-        if (!put_entry(w, e)) return 0;
+        if (!put_pending(w, key, e)) return 0;
     for (Py_ssize_t k = 0; k < PyList_GET_SIZE(stream); k++)
         if (!put_entry(w, PyList_GET_ITEM(stream, k))) return 0;
     return 1;

@@ -370,9 +370,11 @@ class Bus:
                 state, stream, blobs = self._pending_state, self._pending_stream, self._pending_blob
                 if not (state or stream or blobs):
                     return
-                self._pending_state, self._pending_stream, self._pending_blob = {}, [], {}
+                self._pending_blob = {}
                 if self._writer is not None:
-                    self._writer.retarget(self._pending_state, self._pending_stream)
+                    self._pending_state, self._pending_stream = self._writer.renew()
+                else:
+                    self._pending_state, self._pending_stream = {}, []
                 self._flush_at = None
                 self._budget = self._tokens(now) - 1.0
                 self._budget_t = now
@@ -383,13 +385,18 @@ class Bus:
                                                             state, stream)
                 if frame is None:  # not built, or a value dsim._wire leaves to msgpack-python
                     frame = codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
-                                               list(state.values()) + stream)
+                                               self._entries(state) + stream)
                 self._pub.put(frame)
                 self.tx_frames += 1
             if blobs:
                 self._frame_seq += 1
                 self._blob_pub.put(codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
                                                       list(blobs.values())))
+
+    def _entries(self, state: dict[str, tuple]) -> list[tuple]:
+        """A pending state's frame entries (name, seq, t_ns, wire form). The C writer files the table row
+        (value, t_ns, seq, incarnation, rx_ns) of each of its writes there instead, which dsim._wire.frame reads."""
+        return [e if len(e) == 4 else (n, e[2], e[1], self.outputs[n].encode(e[0])[1]) for n, e in state.items()]
 
     def _flusher(self) -> None:
         while not self._closed.is_set():

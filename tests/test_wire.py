@@ -359,7 +359,7 @@ def same_entries(x, y) -> bool:
 def same_writer(bc: Bus, bp: Bus) -> bool:
     return (same_rows(bc._table, bp._table)
             and bc._pending_state.keys() == bp._pending_state.keys()
-            and same_entries(list(bc._pending_state.values()), list(bp._pending_state.values()))
+            and same_entries(bc._entries(bc._pending_state), bp._entries(bp._pending_state))
             and same_entries(bc._pending_stream, bp._pending_stream) and same_entries(bc._pending_blob, bp._pending_blob)
             and all(same_entries(bc._history[n], bp._history[n]) for n in bc._history))
 
@@ -398,7 +398,8 @@ def test_the_usual_writes_take_the_c_path_and_store_what_python_stores():
         write_both(bc, bp, {s.name: value(s, k) for s in OUT_SPECS if s.wire_plan is not None})
     assert bc.write("me.x", 0.5, 7) == bp.write("me.x", 0.5, 7) == 4
     assert same_writer(bc, bp) and len(bc._history["me.s"]) == 3
-    assert isinstance(bc._pending_state["me.a"][3], msgpack.ExtType)
+    # a state's pending entry is its table row, whose array frame() sends as the bytes under it
+    assert bc._pending_state["me.a"] is bc._table["me.a"] and isinstance(bp._pending_state["me.a"][3], msgpack.ExtType)
 
 
 def test_the_c_path_stamps_writes_with_the_wall_clock():
@@ -452,13 +453,18 @@ def test_a_row_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     bc.write("me.x", 0.25, t_ns=2)
     assert held == (0.5, 1, 1, bc.incarnation, held[4])  # a reader's row stays as it read it
     row = bc._table["me.x"]
-    assert row[:3] == (0.25, 2, 2)
+    assert row[:3] == (0.25, 2, 2) and bc._pending_state["me.x"] is row
+    bc.write("me.x", 0.375, t_ns=3)  # the frame to come holds it: a new row
+    assert row[:3] == (0.25, 2, 2) and bc._table["me.x"][:3] == (0.375, 3, 3)
+    bc._pub = type("Pub", (), {"put": lambda self, payload: None})()
+    bc.flush(force=True)
+    row = bc._table["me.x"]
     address = id(row)
     del row, held
-    bc.write_many({"me.x": 0.125, "me.k": 3}, t_ns=3)  # no one holds it: the same tuple, its items new
+    bc.write_many({"me.x": 0.125, "me.k": 3}, t_ns=4)  # no one holds it: the same tuple, its items new
     row = bc._table["me.x"]
-    assert id(row) == address and row[:4] == (0.125, 3, 3, bc.incarnation) and gc.is_tracked(row)
-    assert bc.read("me.x").value == 0.125 and bc._pending_state["me.x"][:3] == ("me.x", 3, 3)
+    assert id(row) == address and row[:4] == (0.125, 4, 4, bc.incarnation) and gc.is_tracked(row)
+    assert bc.read("me.x").value == 0.125 and bc._pending_state["me.x"] is row
 
 
 def test_the_c_writes_take_their_arguments_as_the_python_ones():
@@ -591,7 +597,7 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
     sent = []
     b._pub = type("Pub", (), {"put": lambda self, payload: sent.append(payload)})()
     b.write_many({"me.a": np.arange(12.0), "me.s": np.ones(3), "me.x": 0.5, "me.k": -7, "me.f": True, "me.t": "é"}, 9)
-    entries = list(b._pending_state.values()) + b._pending_stream
+    entries = b._entries(b._pending_state) + b._pending_stream
     b.flush(force=True)
     assert sent == [codec.encode_frame("me", b.incarnation, 1, codec.decode_frame(sent[0]).t_ns, 0, entries)]
 
