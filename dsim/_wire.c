@@ -174,7 +174,7 @@ static int obeys(double v, int nonfinite, int limited, double lo, double hi) {
 }
 
 static PyObject *ext_type; /* msgpack.ExtType: init() */
-static PyObject *s_append;
+static PyObject *s_append, *s_put;
 
 typedef struct {
     PyObject *name;  /* new reference */
@@ -781,15 +781,23 @@ static PyTypeObject LockType = {
     .tp_methods = lock_methods,
 };
 
-/* Bus's write state: the objects Bus.write_many's Python path stores into, and the lock and condition it
- * holds while it does (see writer()) */
+/* Bus's write and send state: the objects Bus.write_many's Python path stores into, the lock and condition it
+ * holds while it does, and the send state Bus keeps here (its _pending_state, _pending_stream, _pending_blob,
+ * _budget, _budget_t, _flush_at, _frame_seq, tx_frames and _pub are this Writer's fields; see writer()) */
 typedef struct {
     PyObject_HEAD
-    PyObject *plans, *inc, *table, *pending, *stream_list, *histories;
-    int64_t incarnation;         /* inc's value */
-    PyObject *lock, *notify_all; /* the bus's Lock, and its condition's notify_all */
-    PyObject *python;            /* the Python write_many: for any write C leaves to it */
-    Py_ssize_t waiting;          /* threads in wait(): notify only when someone listens */
+    PyObject *plans, *inc, *table, *histories;
+    PyObject *pending, *stream_list, *blobs; /* the next frame's entries */
+    int64_t incarnation;                     /* inc's value */
+    PyObject *lock, *send_lock, *notify_all; /* the bus's Locks, and its condition's notify_all */
+    PyObject *python;                        /* Bus._write_python: for any write C leaves to it */
+    PyObject *python_end_step, *python_frame; /* Bus._end_step_python and Bus._frame */
+    PyObject *process;                       /* str */
+    PyObject *pub, *flush_at;                /* the frame publisher (None until the bus opens); None or a time */
+    double budget, budget_t;                 /* the rate limit's token bucket (Bus._tokens) */
+    double period, headroom, burst;
+    long long frame_seq, tx_frames;
+    Py_ssize_t waiting;                      /* threads in wait(): notify only when someone listens */
 } Writer;
 
 /* the table's row of name set to (value, t, seq, incarnation, mono), borrowed in *stored. In place when no one
@@ -983,27 +991,10 @@ static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t 
     return out;
 }
 
-/* the next frame's entries are gathered anew: Bus._send swaps in the empty dict and list this returns, under
- * the lock. The dict is made for as many entries as the last frame's: one frame after another has the same
- * outputs, and a dict grown from empty resizes four times on the way to 50 */
-static PyObject *writer_renew(Writer *w, PyObject *unused) {
-    (void)unused;
-    PyObject *pending = _PyDict_NewPresized(PyDict_GET_SIZE(w->pending));
-    PyObject *stream_list = pending == NULL ? NULL : PyList_New(0);
-    if (stream_list == NULL) {
-        Py_XDECREF(pending);
-        return NULL;
-    }
-    Py_SETREF(w->pending, Py_NewRef(pending));
-    Py_SETREF(w->stream_list, Py_NewRef(stream_list));
-    PyObject *out = PyTuple_Pack(2, pending, stream_list);
-    Py_DECREF(pending);
-    Py_DECREF(stream_list);
-    return out;
-}
+static PyObject *writer_end_step(Writer *w, PyObject *unused); /* after frame() */
 
-#define WRITER_REFS(X) X(plans) X(inc) X(table) X(pending) X(stream_list) X(histories) X(lock) \
-    X(notify_all) X(python)
+#define WRITER_REFS(X) X(plans) X(inc) X(table) X(histories) X(pending) X(stream_list) X(blobs) X(lock) \
+    X(send_lock) X(notify_all) X(python) X(python_end_step) X(python_frame) X(process) X(pub) X(flush_at)
 
 static int writer_traverse(Writer *w, visitproc visit, void *arg) {
 #define VISIT(f) Py_VISIT(w->f);
@@ -1027,14 +1018,52 @@ static PyMethodDef writer_methods[] = {
     {"write", (PyCFunction)(void (*)(void))writer_write, METH_FASTCALL | METH_KEYWORDS, "write(name, value, t_ns=None) -> seq"},
     {"write_many", (PyCFunction)(void (*)(void))writer_write_many, METH_FASTCALL | METH_KEYWORDS,
      "write_many(values, t_ns=None) -> seqs"},
-    {"renew", (PyCFunction)writer_renew, METH_NOARGS,
-     "renew() -> (pending_state, pending_stream): new empty ones, where the next frame's entries go"},
+    {"end_step", (PyCFunction)writer_end_step, METH_NOARGS, "end_step(): Bus.end_step"},
     {NULL, NULL, 0, NULL},
 };
 
 static PyMemberDef writer_members[] = {
     {"waiting", T_PYSSIZET, offsetof(Writer, waiting), 0, "threads waiting on the bus's condition"},
+    {"budget", T_DOUBLE, offsetof(Writer, budget), 0, "frames the rate limit allows at budget_t"},
+    {"budget_t", T_DOUBLE, offsetof(Writer, budget_t), 0, "time.monotonic() of budget"},
+    {"frame_seq", T_LONGLONG, offsetof(Writer, frame_seq), 0, "the last frame's seq"},
+    {"tx_frames", T_LONGLONG, offsetof(Writer, tx_frames), 0, "state and stream frames sent"},
     {NULL, 0, 0, 0, NULL},
+};
+
+/* the object fields Python may set, each of a given type (NULL: any) or None when `none` */
+typedef struct {
+    size_t offset;
+    PyTypeObject *type;
+    int none;
+} Field;
+
+static Field f_pending = {offsetof(Writer, pending), &PyDict_Type, 0};
+static Field f_stream_list = {offsetof(Writer, stream_list), &PyList_Type, 0};
+static Field f_blobs = {offsetof(Writer, blobs), &PyDict_Type, 0};
+static Field f_flush_at = {offsetof(Writer, flush_at), &PyFloat_Type, 1};
+static Field f_pub = {offsetof(Writer, pub), NULL, 1};
+
+static PyObject *field_get(Writer *w, Field *f) { return Py_NewRef(*(PyObject **)((char *)w + f->offset)); }
+
+static int field_set(Writer *w, PyObject *v, Field *f) {
+    if (v == NULL || (f->type != NULL && !(f->none && v == Py_None) && !Py_IS_TYPE(v, f->type))) {
+        PyErr_Format(PyExc_TypeError, "a Writer's field must be %s%s, not %.50s", f->type ? f->type->tp_name : "an object",
+                     f->none ? " or None" : "", v == NULL ? "deleted" : Py_TYPE(v)->tp_name);
+        return -1;
+    }
+    Py_SETREF(*(PyObject **)((char *)w + f->offset), Py_NewRef(v));
+    return 0;
+}
+
+#define FIELD(name, doc) {#name, (getter)field_get, (setter)field_set, doc, &f_##name}
+static PyGetSetDef writer_getset[] = {
+    FIELD(pending, "the next frame's state entries: name -> entry, or the table row a C write filed"),
+    FIELD(stream_list, "the next frame's stream entries"),
+    FIELD(blobs, "the next blob frame's entries"),
+    FIELD(flush_at, "when the flusher sends a deferred frame (time.monotonic()), or None"),
+    FIELD(pub, "the frame publisher (its put(bytes)), None until the bus opens"),
+    {NULL, NULL, NULL, NULL, NULL},
 };
 
 static PyTypeObject WriterType = {
@@ -1048,38 +1077,62 @@ static PyTypeObject WriterType = {
     .tp_dealloc = (destructor)writer_dealloc,
     .tp_methods = writer_methods,
     .tp_members = writer_members,
+    .tp_getset = writer_getset,
 };
 
+/* writer(bus, plans, table, histories, lock, send_lock, condition, (period, headroom, burst)): the Writer of a
+ * Bus, of its incarnation and process, whose _write_python, _end_step_python and _frame it calls for what it
+ * leaves to Python, with empty pending entries and a full rate budget */
 static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    PyObject *plans, *inc, *table, *pending, *stream_list, *histories, *lock, *cond, *python;
-    if (!take_args("writer", args, nargs, "diddldooo", &plans, &inc, &table, &pending, &stream_list, &histories,
-                   &lock, &cond, &python))
+    PyObject *bus, *plans, *table, *histories, *lock, *send_lock, *cond, *rate;
+    if (!take_args("writer", args, nargs, "odddooot", &bus, &plans, &table, &histories, &lock, &send_lock, &cond, &rate))
         return NULL;
-    int overflow;
-    int64_t incarnation = PyLong_AsLongLongAndOverflow(inc, &overflow);
-    if (overflow || PyErr_Occurred()) {
-        PyErr_Clear();
-        PyErr_SetString(PyExc_OverflowError, "writer() argument 2 (incarnation) must fit in int64");
+    if (!Py_IS_TYPE(lock, &LockType) || !Py_IS_TYPE(send_lock, &LockType)) {
+        PyErr_SetString(PyExc_TypeError, "writer() arguments 5 and 6 must be dsim._wire.Locks");
         return NULL;
     }
-    if (!Py_IS_TYPE(lock, &LockType)) {
-        PyErr_Format(PyExc_TypeError, "writer() argument 7 must be a dsim._wire.Lock, not %.50s", Py_TYPE(lock)->tp_name);
-        return NULL;
+    double limits[3];
+    for (int i = 0; i < 3; i++) {
+        limits[i] = PyTuple_GET_SIZE(rate) == 3 ? PyFloat_AsDouble(PyTuple_GET_ITEM(rate, i)) : -1.0;
+        if (!(limits[i] > 0)) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "writer() argument 8 must be (period, headroom, burst), all > 0");
+            return NULL;
+        }
     }
-    if (!PyCallable_Check(python)) { PyErr_SetString(PyExc_TypeError, "writer() argument 9 must be callable"); return NULL; }
     Writer *w = PyObject_GC_New(Writer, &WriterType);
     if (w == NULL) return NULL;
-    PyObject *objs[] = {plans, inc, table, pending, stream_list, histories};
-    PyObject **fields[] = {&w->plans, &w->inc, &w->table, &w->pending, &w->stream_list, &w->histories};
-    for (int i = 0; i < 6; i++) *fields[i] = Py_NewRef(objs[i]);
-    w->incarnation = incarnation;
-    w->python = Py_NewRef(python);
-    w->lock = Py_NewRef(lock);
+#define NULLED(f) w->f = NULL;
+    WRITER_REFS(NULLED)
+    w->period = limits[0];
+    w->headroom = limits[1];
+    w->burst = w->budget = limits[2];
+    w->budget_t = 0.0;
+    w->frame_seq = w->tx_frames = 0;
     w->waiting = 0;
-    w->notify_all = PyObject_GetAttrString(cond, "notify_all");
     PyObject_GC_Track(w);
-    if (w->notify_all == NULL) { Py_DECREF(w); return NULL; }
+    PyObject *objs[] = {plans, table, histories, lock, send_lock, Py_None, Py_None};
+    PyObject **fields[] = {&w->plans, &w->table, &w->histories, &w->lock, &w->send_lock, &w->pub, &w->flush_at};
+    for (int i = 0; i < 7; i++) *fields[i] = Py_NewRef(objs[i]);
+    if ((w->inc = PyObject_GetAttrString(bus, "incarnation")) == NULL
+        || (w->process = PyObject_GetAttrString(bus, "process")) == NULL
+        || (w->python = PyObject_GetAttrString(bus, "_write_python")) == NULL
+        || (w->python_end_step = PyObject_GetAttrString(bus, "_end_step_python")) == NULL
+        || (w->python_frame = PyObject_GetAttrString(bus, "_frame")) == NULL
+        || (w->notify_all = PyObject_GetAttrString(cond, "notify_all")) == NULL
+        || (w->pending = PyDict_New()) == NULL || (w->stream_list = PyList_New(0)) == NULL
+        || (w->blobs = PyDict_New()) == NULL) {
+        Py_DECREF(w);
+        return NULL;
+    }
+    int overflow;
+    w->incarnation = PyLong_CheckExact(w->inc) ? PyLong_AsLongLongAndOverflow(w->inc, &overflow) : (overflow = 1);
+    if (overflow || PyErr_Occurred() || !PyUnicode_CheckExact(w->process)) {
+        PyErr_Clear();
+        PyErr_SetString(PyExc_TypeError, "writer(): the bus's incarnation must be an int of int64, its process a str");
+        Py_DECREF(w);
+        return NULL;
+    }
     return (PyObject *)w;
 }
 
@@ -1275,6 +1328,82 @@ static PyObject *frame(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     return out;
 }
 
+/* Bus._tokens */
+static double writer_tokens(Writer *w, double now) {
+    double t = w->budget + (now - w->budget_t) * w->headroom / w->period;
+    return t < w->burst ? t : w->burst;
+}
+
+/* Bus.end_step. A frame of state and stream entries that the rate budget lets go now is sent here, as
+ * Bus._send sends it, without its Python-level calls; the rest (a deferral, blobs, no publisher yet, another
+ * thread sending) is Bus._end_step_python's */
+static PyObject *writer_end_step(Writer *w, PyObject *unused) {
+    (void)unused;
+    int blobs = PyDict_GET_SIZE(w->blobs) > 0;
+    if (!blobs && PyDict_GET_SIZE(w->pending) == 0 && PyList_GET_SIZE(w->stream_list) == 0) Py_RETURN_NONE;
+    double now = (double)mono_ns() * 1e-9; /* time.monotonic() */
+    int took = blobs || w->pub == Py_None || writer_tokens(w, now) < 1.0 ? 0 : lock_take((Lock *)w->send_lock, 0);
+    if (took <= 0) return took < 0 ? NULL : PyObject_CallNoArgs(w->python_end_step);
+    if (lock_take((Lock *)w->lock, -1) < 0) {
+        lock_give((Lock *)w->send_lock);
+        return NULL;
+    }
+    PyObject *state = w->pending, *stream = w->stream_list; /* stay ours when swapped out */
+    int empty = PyDict_GET_SIZE(state) == 0 && PyList_GET_SIZE(stream) == 0;
+    PyObject *fresh = NULL, *fresh_list = NULL;
+    if (!empty && PyDict_GET_SIZE(w->blobs) == 0) {
+        /* as many entries as this frame's: one frame after another has the same outputs, and a dict grown from
+         * empty resizes four times on the way to 50 */
+        fresh = _PyDict_NewPresized(PyDict_GET_SIZE(state));
+        fresh_list = fresh == NULL ? NULL : PyList_New(0);
+    }
+    if (fresh_list == NULL) { /* nothing left to send, a blob came meanwhile, or no memory */
+        Py_XDECREF(fresh);
+        lock_give((Lock *)w->lock);
+        lock_give((Lock *)w->send_lock);
+        if (PyErr_Occurred()) return NULL;
+        if (empty) Py_RETURN_NONE;
+        return PyObject_CallNoArgs(w->python_end_step);
+    }
+    w->pending = fresh;
+    w->stream_list = fresh_list;
+    Py_SETREF(w->flush_at, Py_NewRef(Py_None));
+    w->budget = writer_tokens(w, now) - 1.0;
+    w->budget_t = now;
+    lock_give((Lock *)w->lock);
+
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    w->frame_seq++;
+    PyObject *seq = PyLong_FromLongLong(w->frame_seq);
+    PyObject *t = seq == NULL ? NULL : PyLong_FromLongLong((int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec);
+    PyObject *zero = PyLong_FromLong(0); /* a small int: cached */
+    PyObject *frame = NULL, *pub = Py_NewRef(w->pub), *ok = NULL;
+    if (t != NULL) {
+        PyObject *head[5] = {w->process, w->inc, seq, t, zero};
+        Wr wr;
+        wr_init(&wr);
+        if (put_frame(&wr, head, state, stream))
+            frame = wr.failed ? PyErr_NoMemory() : PyBytes_FromStringAndSize((const char *)wr.buf, wr.n);
+        else /* a value msgpack-python packs */
+            frame = PyObject_CallFunctionObjArgs(w->python_frame, seq, t, state, stream, NULL);
+        wr_free(&wr);
+    }
+    if (frame != NULL) ok = PyObject_CallMethodOneArg(pub, s_put, frame);
+    if (ok != NULL) w->tx_frames++;
+    lock_give((Lock *)w->send_lock);
+    Py_XDECREF(ok);
+    Py_XDECREF(frame);
+    Py_DECREF(pub);
+    Py_XDECREF(zero);
+    Py_XDECREF(t);
+    Py_XDECREF(seq);
+    Py_DECREF(state);
+    Py_DECREF(stream);
+    if (ok == NULL) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyObject *init(PyObject *self, PyObject *ext) {
     (void)self;
     if (!PyType_Check(ext)) { PyErr_SetString(PyExc_TypeError, "init(msgpack.ExtType)"); return NULL; }
@@ -1286,8 +1415,8 @@ static PyMethodDef methods[] = {
     {"apply", (PyCFunction)(void (*)(void))apply, METH_FASTCALL, "apply(payload, sender, incarnation, plans, table, queues, queue_all,"
      " live, names) -> changed, or None for the Python path"},
     {"encode", (PyCFunction)(void (*)(void))encode, METH_FASTCALL, "encode(plan, array) -> (table's array, msgpack.ExtType), or None for Python"},
-    {"writer", (PyCFunction)(void (*)(void))writer, METH_FASTCALL, "writer(plans, incarnation, table, pending_state,"
-     " pending_stream, histories, lock, condition, python_write_many) -> Writer"},
+    {"writer", (PyCFunction)(void (*)(void))writer, METH_FASTCALL, "writer(bus, plans, table, histories, lock, send_lock,"
+     " condition, (period, headroom, burst)) -> Writer"},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, "frame(process, incarnation, frame_seq, t_ns, flags, state, stream) -> the frame's"
      " bytes, or None for msgpack-python"},
     {"init", init, METH_O, "init(msgpack.ExtType)"},
@@ -1298,7 +1427,8 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._wire", NULL, -
 
 PyMODINIT_FUNC PyInit__wire(void) {
     s_append = PyUnicode_InternFromString("append");
-    if (s_append == NULL) return NULL;
+    s_put = PyUnicode_InternFromString("put");
+    if (s_append == NULL || s_put == NULL) return NULL;
     import_array();
     if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);

@@ -148,8 +148,38 @@ def _merge(frames: list[codec.Frame]) -> list:
     return out
 
 
+class _SendState:
+    """A bus's send state without dsim._wire: the next frame's entries, the rate limit's token bucket, the
+    frame counter and the publisher. With it built they are the fields of the bus's C writer, whose end_step
+    reads and sets them without a Python-level call."""
+
+    def __init__(self) -> None:
+        self.pending: dict[str, tuple] = {}
+        self.stream_list: list[tuple] = []
+        self.blobs: dict[str, tuple] = {}
+        self.budget, self.budget_t = BURST, 0.0
+        self.flush_at: float | None = None
+        self.frame_seq = self.tx_frames = 0
+        self.pub: Any = None
+
+
+def _send_field(name: str, doc: str) -> property:
+    """A Bus attribute kept in its send state (Bus._tx)."""
+    return property(lambda bus: getattr(bus._tx, name), lambda bus, value: setattr(bus._tx, name, value), doc=doc)
+
+
 class Bus:
     """One process's view of a dsim session."""
+
+    _pending_state = _send_field("pending", "the next frame's state entries (name -> entry, or a C write's row)")
+    _pending_stream = _send_field("stream_list", "the next frame's stream entries")
+    _pending_blob = _send_field("blobs", "the next blob frame's entries")
+    _budget = _send_field("budget", "the sync rate limit's token bucket: frames allowed at _budget_t")
+    _budget_t = _send_field("budget_t", "time.monotonic() of _budget")
+    _flush_at = _send_field("flush_at", "when the flusher sends a deferred frame, or None")
+    _frame_seq = _send_field("frame_seq", "the last frame's seq")
+    _pub = _send_field("pub", "the frame publisher")
+    tx_frames = _send_field("tx_frames", "state and stream frames sent")
 
     def __init__(self, session: str, process: str, *, host: str = "localhost", zenoh_settings: dict | None = None,
                  outputs: Iterable[Var] = (), inputs: Iterable[str] = (), period: float = 1e-3,
@@ -173,34 +203,29 @@ class Bus:
         self.queue_len = queue_len
         self.meta_extra = dict(meta or {})
         self.rx = RxStats()
-        self.tx_frames = 0
 
         self._lock = threading.Lock() if codec.native is None else codec.native.Lock()  # C: see the writer below
         self._changed = threading.Condition(self._lock)
-        self._send_lock = threading.Lock()
+        self._send_lock = threading.Lock() if codec.native is None else codec.native.Lock()
         # name -> (value, t_ns, seq, incarnation, rx_ns), a Sample's fields: a plain tuple costs a third of a Sample to
         # build, and most stored values are overwritten unread
         self._table: dict[str, tuple] = {}
         self._owner: dict[str, str] = {}  # remote variable -> owning process
-        self._pending_state: dict[str, tuple] = {}
-        self._pending_stream: list[tuple] = []
-        self._pending_blob: dict[str, tuple] = {}
         self._queues: dict[str, deque] = {}
         # the last `history` samples of each stream output, served to late joiners with the snapshot
         self._history = {n: deque(maxlen=history) for n, v in self.outputs.items() if v.kind == "stream"}
         self._waiting = 0  # threads blocked in wait()/wait_change(): notify only when someone listens
-        # dsim._wire's write path (Python takes any write it has no plan for), bound as this bus's write and
-        # write_many: one C call from the step to the stored value
+        # dsim._wire's write and send path (Python takes any write it has no plan for, and any end_step that
+        # does not send a frame of state and stream entries at once), bound as this bus's write, write_many and
+        # end_step: one C call from the step to the stored value, one from the step's end to the frame put. It
+        # holds the send state (see _SendState)
         self._writer = None if codec.native is None else codec.native.writer(
-            {n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}, self.incarnation,
-            self._table, self._pending_state, self._pending_stream, self._history, self._lock,
-            self._changed, self._write_python)
+            self, {n: v.wire_plan for n, v in self.outputs.items() if v.wire_plan is not None}, self._table,
+            self._history, self._lock, self._send_lock, self._changed, (self.period, HEADROOM, BURST))
+        self._tx = _SendState() if self._writer is None else self._writer
         if self._writer is not None:
-            self.write, self.write_many = self._writer.write, self._writer.write_many
+            self.write, self.write_many, self.end_step = self._writer.write, self._writer.write_many, self._writer.end_step
         self._peers: dict[str, Peer] = {}
-        self._frame_seq = 0
-        self._budget, self._budget_t = BURST, 0.0  # token bucket of the sync rate limit
-        self._flush_at: float | None = None
         self._wake = threading.Event()
         self._tasks: queue.Queue = queue.Queue()
         self._closed = threading.Event()
@@ -339,7 +364,9 @@ class Bus:
                 self._table[name] = (*s[:4], now)
 
     def end_step(self) -> None:
-        """Send what changed: now if the rate budget allows, else from the flusher when it does."""
+        """Send what changed: now if the rate budget allows, else from the flusher when it does. (With
+        dsim._wire built, an instance's end_step is its C writer's, which sends a frame that may go now itself
+        and leaves the rest to this.)"""
         if not (self._pending_state or self._pending_stream or self._pending_blob):
             return
         now = time.monotonic()
@@ -348,6 +375,8 @@ class Bus:
         elif self._flush_at is None:
             self._flush_at = now + (1.0 - self._tokens(now)) * self.period / HEADROOM
             self._wake.set()
+
+    _end_step_python = end_step
 
     def _tokens(self, now: float) -> float:
         """A token bucket refilled HEADROOM times faster than one frame per period, bursts of BURST.
@@ -370,28 +399,27 @@ class Bus:
                 state, stream, blobs = self._pending_state, self._pending_stream, self._pending_blob
                 if not (state or stream or blobs):
                     return
-                self._pending_blob = {}
-                if self._writer is not None:
-                    self._pending_state, self._pending_stream = self._writer.renew()
-                else:
-                    self._pending_state, self._pending_stream = {}, []
+                self._pending_state, self._pending_stream, self._pending_blob = {}, [], {}
                 self._flush_at = None
                 self._budget = self._tokens(now) - 1.0
                 self._budget_t = now
             t = time.time_ns()
             if state or stream:
                 self._frame_seq += 1
-                frame = codec.native and codec.native.frame(self.process, self.incarnation, self._frame_seq, t, 0,
-                                                            state, stream)
-                if frame is None:  # not built, or a value dsim._wire leaves to msgpack-python
-                    frame = codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
-                                               self._entries(state) + stream)
-                self._pub.put(frame)
+                self._pub.put(self._frame(self._frame_seq, t, state, stream))
                 self.tx_frames += 1
             if blobs:
                 self._frame_seq += 1
                 self._blob_pub.put(codec.encode_frame(self.process, self.incarnation, self._frame_seq, t, 0,
                                                       list(blobs.values())))
+
+    def _frame(self, frame_seq: int, t_ns: int, state: dict[str, tuple], stream: list[tuple]) -> bytes:
+        """The frame of these pending entries: dsim._wire's, else msgpack-python's (not built, or a value that
+        dsim._wire leaves to it)."""
+        frame = codec.native and codec.native.frame(self.process, self.incarnation, frame_seq, t_ns, 0, state, stream)
+        if frame is None:
+            frame = codec.encode_frame(self.process, self.incarnation, frame_seq, t_ns, 0, self._entries(state) + stream)
+        return frame
 
     def _entries(self, state: dict[str, tuple]) -> list[tuple]:
         """A pending state's frame entries (name, seq, t_ns, wire form). The C writer files the table row

@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsim import codec
-from dsim.bus import Bus, Peer, RxStats
+from dsim.bus import Bus, Peer, RxStats, _SendState
 from dsim.spec import Var
 from tests.conftest import wait_for
 
@@ -337,11 +337,11 @@ OUT_SPECS = [Var("me." + s.name.split(".", 1)[1], dtype=s.dtype, shape=s.shape, 
 OUT = {s.name: s for s in OUT_SPECS}
 
 
-def writer(python: bool = False) -> Bus:
-    b = Bus("s", "me", outputs=OUT_SPECS)
+def writer(python: bool = False, period: float = 1e-3) -> Bus:
+    b = Bus("s", "me", outputs=OUT_SPECS, period=period)
     if python:  # the Python path, as without dsim._wire
-        b._writer = None
-        del b.write, b.write_many
+        b._writer, b._tx = None, _SendState()
+        del b.write, b.write_many, b.end_step
     return b
 
 
@@ -556,6 +556,73 @@ def test_writes_after_a_frame_went_out_go_into_the_next():
     assert not b._pending_state and not b._pending_stream
 
 
+class Pub:
+    """A frame publisher that keeps what it was given, decoded."""
+
+    def __init__(self) -> None:
+        self.frames: list[codec.Frame] = []
+
+    def put(self, payload: bytes) -> None:
+        self.frames.append(codec.decode_frame(payload))
+
+
+def frames_of(pub: Pub) -> list:
+    """(frame_seq, entries) of each frame, arrays as lists."""
+    return [(f.frame_seq, [(*e[:3], e[3].tolist() if isinstance(e[3], np.ndarray) else e[3]) for e in f.entries])
+            for f in pub.frames]
+
+
+def test_the_c_end_step_sends_defers_and_leaves_blobs_as_the_python_one():
+    bc, bp = writer(period=10.0), writer(python=True, period=10.0)  # the budget refills in seconds: no race
+    bp.incarnation = bc.incarnation
+    for b in (bc, bp):
+        b._pub, b._blob_pub = Pub(), Pub()
+        for k in range(3):  # the burst's two frames go at once, the third waits for the flusher
+            b.write_many({"me.x": 0.5 + k, "me.s": np.full(3, float(k)), "me.a": np.arange(12.0) + k}, 10 + k)
+            b.end_step()
+        assert b.tx_frames == 2 and b._flush_at is not None and b._pending_state
+        b.end_step()  # deferred already: nothing changes
+        assert b.tx_frames == 2
+        b.flush(force=True)
+        b.write("me.blob", b"\x01", 20)
+        b._budget = 2.0
+        b.end_step()
+        b.end_step()  # nothing left
+    assert bc.end_step is not Bus.end_step and bc.end_step.__self__ is bc._writer  # the C path was taken
+    assert frames_of(bc._pub) == frames_of(bp._pub) and len(bc._pub.frames) == 3
+    assert frames_of(bc._blob_pub) == frames_of(bp._blob_pub) == [(4, [("me.blob", 1, 20, b"\x01")])]
+    assert bc.tx_frames == bp.tx_frames == 3 and bc._frame_seq == bp._frame_seq == 4
+    assert not (bc._pending_state or bc._pending_stream or bc._pending_blob)
+
+
+def test_an_end_step_while_another_thread_sends_waits_for_it():
+    b = writer()
+    b._pub = Pub()
+    b.write("me.x", 0.5, 1)
+    done = threading.Event()
+
+    def step() -> None:
+        b.end_step()
+        done.set()
+
+    with b._send_lock:  # another sender holds it: the C path leaves the frame to Python's, which waits
+        t = threading.Thread(target=step, daemon=True)
+        t.start()
+        assert not done.wait(0.05)
+        assert b.tx_frames == 0
+    t.join(timeout=10)
+    assert done.is_set() and frames_of(b._pub) == [(1, [("me.x", 1, 1, 0.5)])]
+
+
+def test_the_writers_send_fields_take_only_their_types():
+    b = writer()
+    for name, bad in (("pending", []), ("stream_list", {}), ("blobs", None), ("flush_at", "soon")):
+        with pytest.raises(TypeError, match="a Writer's field must be"):
+            setattr(b._writer, name, bad)
+    b._flush_at, b._pub = 1.5, None
+    assert b._writer.flush_at == 1.5 and b._writer.pub is None
+
+
 def test_a_bus_and_its_c_writer_are_collected():
     b = writer()
     b.write("me.x", 0.5)
@@ -604,7 +671,7 @@ def test_the_bus_sends_the_frame_msgpack_would_have():
 
 @pytest.mark.parametrize("call", [
     lambda: rx.frame("p", 1, 2, 3, 0, [], []), lambda: rx.frame("p", 1, 2, 3, 0, {}), lambda: rx.encode([], None),
-    lambda: rx.writer({}, "1", {}, {}, [], {}, None, None, len), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
+    lambda: rx.writer(None, [], {}, {}, None, None, None, ()), lambda: rx.apply("x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5), []),
     lambda: rx.apply(b"x", "p", 1, {}, {}, {}, False, np.zeros(5, np.int64), ()),
 ])

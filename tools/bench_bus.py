@@ -182,7 +182,7 @@ class RecordingBus(Bus):
         super().__init__(*args, **kw)
         self.source, self.state = source, state
         self.recording = False
-        self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus._send)
+        self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus.end_step)
         self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
         self.sent_ns: list[int] = []  # frame header t_ns
         self.rx_path: list[int] = []  # readable − entry into Bus._on_frame: dsim's own share of the latency
@@ -618,7 +618,7 @@ NOTES = [
     "worker (I+1)%N. Each tick: one bus.write_many of both, bus.end_step(), bus.read of the neighbour's state, "
     "bus.take of its stream.",
     "dsim latency = time.time_ns() just after Bus._on_frame returned (subclass override: the frame is stored, "
-    "the lock released) minus the frame header t_ns set in Bus._send (RxStats.live keeps the last one); "
+    "the lock released) minus the frame header t_ns set in the writer's Bus.end_step (RxStats.live keeps the last one); "
     "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
     "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit. "
     "receive_path_us is the part spent in dsim on the receiving side: from entering Bus._on_frame (zenoh's "

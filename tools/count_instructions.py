@@ -5,10 +5,10 @@
 
 bench_bus's sync50 steps (`bench_bus.sync50_steps`) without zenoh, on a Bus (not opened) of 50 float64 state
 outputs whose publisher is a no-op: `write` (50 Bus.write + end_step), `write_many` (one Bus.write_many of 50 +
-end_step), `plain_zenoh` (the baseline: the same 50 values, their entries and codec.encode_frame of them, put),
-and `write_only` / `write_many_only` (without end_step). Each step runs
-twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and then 0 or --ticks
-ticks; the difference over --ticks is one tick's instructions, the interpreter's start and imports cancelled.
+end_step) and `plain_zenoh` (the baseline: the same 50 values, their entries and codec.encode_frame of them,
+put). Each step runs twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and
+then 0 or --ticks ticks; the difference over --ticks is one tick's instructions, the interpreter's start and
+imports cancelled.
 Needs valgrind (e.g. `apt install valgrind`)."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-STEPS = ("write", "write_many", "plain_zenoh", "write_only", "write_many_only")
+STEPS = ("write", "write_many", "plain_zenoh")
 WARM_UP = 200
 
 
@@ -41,9 +41,7 @@ def child(step: str, ticks: int) -> None:
         bus._budget, bus._budget_t = 2.0, -1e9  # the rate budget always allows a frame: one per tick
         bus.end_step()
 
-    steps = sync50_steps(bus, bus._pub.put, end_step)
-    alone = sync50_steps(bus, bus._pub.put, lambda: None)
-    tick = {**steps, "write_only": alone["write"], "write_many_only": alone["write_many"]}[step]
+    tick = sync50_steps(bus, bus._pub.put, end_step)[step]
     for _ in range(WARM_UP + ticks):
         tick()
 
