@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """Benchmark of the dsim bus on one machine, against plain zenoh put/subscribe of the same bytes.
 
-    python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000]
+    python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000] [--repeat K]
 
 One zenoh router (started here, loopback only) and, one phase after another, each on its own session name:
-ring baseline (plain zenoh), ring dsim, ring baseline again, sync50 (50 scalars at --rate), idle.
+ring baseline (plain zenoh), ring dsim, ring baseline again, sync50 (50 scalars at --rate), idle. With
+--repeat K, all of it K times: each run's headline figures, their medians and ranges, and in how many runs
+each of the issue's targets was met.
 Workers are subprocesses of this script (hidden --worker role); they meet the parent through files
 (ready-NAME, start, NAME.json/NAME.npz) in a temporary folder. Progress goes to stderr.
 """
@@ -695,6 +697,36 @@ def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str,
             "sync50": sync50, "idle": idle_out, "targets": targets, "pass": passed, "notes": NOTES}
 
 
+def headline(r: dict[str, Any]) -> dict[str, Any]:
+    """One run's figures that the issue's targets are about, flat."""
+    d, b, s = r["ring"]["dsim"], r["ring"]["baseline"], r["sync50"]
+    return {"ring_ratio_p50": r["ring"]["ratio_p50_dsim_over_baseline"],
+            "ring_dsim_p50_us": d["latency_us"]["p50"], "ring_dsim_p99_us": d["latency_us"]["p99"],
+            "ring_baseline_p50_us": b["latency_us"]["p50"], "ring_baseline_p99_us": b["latency_us"]["p99"],
+            "ring_dsim_lateness_p99_us": d["tick_lateness_us"]["p99"],
+            "ring_baseline_lateness_p99_us": b["tick_lateness_us"]["p99"],
+            "ring_dsim_cpu_us_per_tick": d["cpu_us_per_tick"]["median"],
+            "ring_baseline_cpu_us_per_tick": b["cpu_us_per_tick"]["median"],
+            "stream_lost": d["stream"]["lost"] + d["stream"]["seq_gaps_whole_run"] + d["bus_rx_lost"],
+            "sync50_write_cpu_pct": s["write"]["cpu_pct"], "sync50_write_many_cpu_pct": s["write_many"]["cpu_pct"],
+            "sync50_plain_zenoh_cpu_pct": s["plain_zenoh"]["cpu_pct"],
+            "idle_cpu_pct": max(v["cpu_pct"] for v in r["idle"].values()),
+            "loadavg_at_start": r["machine"]["loadavg_at_start"][0]}
+
+
+def repeated(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """--repeat: every run's headline, their medians and ranges, and in how many runs each target was met.
+    Each run is whole (its own rings, baselines and sync50 rounds), so a run's ratios stay within one run."""
+    heads = [headline(r) for r in runs]
+    spread = {k: {"median": float(np.median(v)), "min": min(v), "max": max(v)}
+              for k in heads[0] if None not in (v := [h[k] for h in heads])}
+    return {"machine": {**runs[0]["machine"], "loadavg_at_end": runs[-1]["machine"]["loadavg_at_end"]},
+            "config": {**runs[0]["config"], "repeat": len(runs), "wall_s": round(sum(r["config"]["wall_s"] for r in runs), 1)},
+            "runs": heads, "summary": spread, "targets": runs[0]["targets"],
+            "passed_in": {k: sum(r["pass"][k] for r in runs) for k in runs[0]["pass"]},
+            "pass": {k: [r["pass"][k] for r in runs] for k in runs[0]["pass"]}, "notes": NOTES}
+
+
 def print_text(r: dict[str, Any]) -> None:
     """A few lines of headline figures, without --json."""
     d, b = r["ring"]["dsim"], r["ring"]["baseline"]
@@ -708,6 +740,25 @@ def print_text(r: dict[str, Any]) -> None:
     print(f"pass {r['pass']}")
 
 
+def one_run(a: argparse.Namespace, router_ep: str, tag: str) -> dict[str, Any]:
+    """Every phase once, on sessions named after `tag`: summarise's report."""
+    start, info = time.monotonic(), machine()
+
+    def common(session: str, seconds: float) -> list[str]:
+        return ["--n", str(a.n), "--router", router_ep, "--session", f"b{os.getpid()}{tag}{session}",
+                "--seconds", repr(seconds), "--rate", repr(a.rate), "--zenoh-extra", a.zenoh_extra]
+
+    ring = []
+    for k, kind in enumerate(("ring-zenoh", "ring-dsim", "ring-zenoh")):
+        ring.append((kind, run_phase(f"{kind}{k}", [(kind, i) for i in range(a.n)], common(f"r{k}", a.seconds),
+                                     a.seconds + DRAIN)[1]))
+    s50 = run_phase("sync50", [("sync50-writer", 0), ("sync50-reader", 0)], common("s", a.seconds),
+                    1.5 * a.seconds + DRAIN)
+    idle_s = max(2.0, a.seconds / 2)
+    idle = run_phase("idle", [("idle-source", 0), ("idle-sink", 0)], common("i", idle_s), idle_s)[1]
+    return summarise(a, info, ring, s50, idle, time.monotonic() - start)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The parent (no --worker): router, phases, report; or one worker (--worker ROLE)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -719,6 +770,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="zenoh config paths and values for the router and every worker, dsim's and the baseline's "
                          "alike (hosts.yaml's zenoh.extra), e.g. "
                          "'{\"transport/unicast/lowlatency\": true, \"transport/unicast/qos/enabled\": false}'")
+    ap.add_argument("--repeat", type=int, default=1, metavar="K",
+                    help="run every phase K times, one whole run after another, and report each run's headline "
+                         "figures, their medians and in how many runs each target was met (default 1: one full report)")
     ap.add_argument("--worker", choices=sorted(ROLES), help=argparse.SUPPRESS)
     ap.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
     for hidden in ("--router", "--session", "--dir"):
@@ -726,33 +780,29 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.worker:
         return worker_main(a)
-    if a.n < 2 or a.seconds <= 0 or a.rate <= 0:
-        ap.error("--n must be >= 2, --seconds and --rate > 0")
+    if a.n < 2 or a.seconds <= 0 or a.rate <= 0 or a.repeat < 1:
+        ap.error("--n must be >= 2, --seconds and --rate > 0, --repeat >= 1")
 
-    start, info = time.monotonic(), machine()
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(zenoh_config({"mode": "router", "listen": [router_ep], "extra": zenoh_extra(a)}))
     progress(f"router on {router_ep}")
-
-    def common(session: str, seconds: float) -> list[str]:
-        return ["--n", str(a.n), "--router", router_ep, "--session", f"b{os.getpid()}{session}",
-                "--seconds", repr(seconds), "--rate", repr(a.rate), "--zenoh-extra", a.zenoh_extra]
-
+    runs = []
     try:
-        ring = []
-        for k, kind in enumerate(("ring-zenoh", "ring-dsim", "ring-zenoh")):
-            ring.append((kind, run_phase(f"{kind}{k}", [(kind, i) for i in range(a.n)], common(f"r{k}", a.seconds),
-                                         a.seconds + DRAIN)[1]))
-        s50 = run_phase("sync50", [("sync50-writer", 0), ("sync50-reader", 0)], common("s", a.seconds),
-                        1.5 * a.seconds + DRAIN)
-        idle_s = max(2.0, a.seconds / 2)
-        idle = run_phase("idle", [("idle-source", 0), ("idle-sink", 0)], common("i", idle_s), idle_s)[1]
+        for rep in range(a.repeat):
+            if a.repeat > 1:
+                progress(f"run {rep + 1} of {a.repeat}")
+            runs.append(one_run(a, router_ep, f"k{rep}"))
     except KeyboardInterrupt:
         progress("interrupted")
         return 130
     finally:
         router.close()
-    result = summarise(a, info, ring, s50, idle, time.monotonic() - start)
+    result = runs[0] if a.repeat == 1 else repeated(runs)
+    if a.repeat > 1 and not a.json:
+        for k, v in result["summary"].items():
+            print(f"{k:32} median {v['median']:>9g}  [{v['min']:g} .. {v['max']:g}]")
+        print(f"targets met in runs of {a.repeat}: {result['passed_in']}")
+        return 0
     if a.json:
         print(json.dumps(result, indent=1))
     else:
