@@ -1404,6 +1404,60 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
     Py_RETURN_NONE;
 }
 
+/* tuple_of(cls): the callable t -> cls of t's items, for a tuple subclass without fields of its own (a
+ * NamedTuple): what tuple.__new__(cls, t) makes, without its argument tuple and the plain tuple it copies from.
+ * Bus.read and Bus.take make their Samples so, at a fifth of the cost */
+typedef struct {
+    PyObject_HEAD
+    vectorcallfunc vectorcall;
+    PyTypeObject *cls;
+} TupleOf;
+
+static PyObject *tuple_of_call(TupleOf *f, PyObject *const *args, size_t nargsf, PyObject *kwnames) {
+    if (PyVectorcall_NARGS(nargsf) != 1 || (kwnames != NULL && PyTuple_GET_SIZE(kwnames)) || !PyTuple_Check(args[0])) {
+        PyErr_Format(PyExc_TypeError, "tuple_of(%.50s) takes one tuple", f->cls->tp_name);
+        return NULL;
+    }
+    PyObject *t = args[0];
+    Py_ssize_t n = PyTuple_GET_SIZE(t);
+    PyObject *out = f->cls->tp_alloc(f->cls, n);
+    if (out == NULL) return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) PyTuple_SET_ITEM(out, i, Py_NewRef(PyTuple_GET_ITEM(t, i)));
+    if (!PyObject_GC_IsTracked(out)) PyObject_GC_Track(out);
+    return out;
+}
+
+static void tuple_of_dealloc(TupleOf *f) {
+    Py_DECREF(f->cls);
+    PyObject_Free(f);
+}
+
+static PyTypeObject TupleOfType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "dsim._wire.TupleOf",
+    .tp_basicsize = sizeof(TupleOf),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_VECTORCALL,
+    .tp_doc = "t -> cls of t's items: tuple_of() makes one",
+    .tp_vectorcall_offset = offsetof(TupleOf, vectorcall),
+    .tp_call = PyVectorcall_Call,
+    .tp_dealloc = (destructor)tuple_of_dealloc,
+};
+
+static PyObject *tuple_of(PyObject *self, PyObject *cls) {
+    (void)self;
+    if (!PyType_Check(cls) || !PyType_IsSubtype((PyTypeObject *)cls, &PyTuple_Type) || cls == (PyObject *)&PyTuple_Type
+        || ((PyTypeObject *)cls)->tp_basicsize != PyTuple_Type.tp_basicsize
+        || ((PyTypeObject *)cls)->tp_itemsize != PyTuple_Type.tp_itemsize) {
+        PyErr_SetString(PyExc_TypeError, "tuple_of() takes a tuple subclass without fields of its own (a NamedTuple)");
+        return NULL;
+    }
+    TupleOf *f = PyObject_New(TupleOf, &TupleOfType);
+    if (f == NULL) return NULL;
+    f->vectorcall = (vectorcallfunc)tuple_of_call;
+    f->cls = (PyTypeObject *)Py_NewRef(cls);
+    return (PyObject *)f;
+}
+
 static PyObject *init(PyObject *self, PyObject *ext) {
     (void)self;
     if (!PyType_Check(ext)) { PyErr_SetString(PyExc_TypeError, "init(msgpack.ExtType)"); return NULL; }
@@ -1420,6 +1474,7 @@ static PyMethodDef methods[] = {
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, "frame(process, incarnation, frame_seq, t_ns, flags, state, stream) -> the frame's"
      " bytes, or None for msgpack-python"},
     {"init", init, METH_O, "init(msgpack.ExtType)"},
+    {"tuple_of", tuple_of, METH_O, "tuple_of(cls) -> the callable t -> cls of t's items (cls: a NamedTuple)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1430,7 +1485,7 @@ PyMODINIT_FUNC PyInit__wire(void) {
     s_put = PyUnicode_InternFromString("put");
     if (s_append == NULL || s_put == NULL) return NULL;
     import_array();
-    if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0) return NULL;
+    if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0 || PyType_Ready(&TupleOfType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddObjectRef(m, "Lock", (PyObject *)&LockType) < 0) Py_CLEAR(m);
     return m;

@@ -132,7 +132,8 @@ class RxStats:
         return p50 / 1e3, p99 / 1e3
 
 
-_sample = partial(tuple.__new__, Sample)  # Sample(...) without the Python-level __new__ of a NamedTuple
+# Sample(*row) without the Python-level __new__ of a NamedTuple (dsim._wire's, else tuple.__new__'s)
+_sample = partial(tuple.__new__, Sample) if codec.native is None else codec.native.tuple_of(Sample)
 
 
 def _merge(frames: list[codec.Frame]) -> list:

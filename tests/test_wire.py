@@ -623,6 +623,24 @@ def test_the_writers_send_fields_take_only_their_types():
     assert b._writer.flush_at == 1.5 and b._writer.pub is None
 
 
+def test_tuple_of_makes_the_namedtuple_tuple_new_makes():
+    from dsim.bus import Sample
+    make = rx.tuple_of(Sample)
+    row = (np.ones(2), 5, 6, 7, 8)
+    s = make(row)
+    assert type(s) is Sample and s == tuple.__new__(Sample, row) and s.value is row[0] and s.seq == 6
+    assert make(()) == () and type(make(())) is Sample
+    del row
+    gc.collect()
+    assert s.value.tolist() == [1.0, 1.0]  # it holds its items
+    for bad in ([1, 2], None):
+        with pytest.raises(TypeError, match=r"tuple_of\(Sample\) takes one tuple"):
+            make(bad)
+    for cls in (int, tuple):
+        with pytest.raises(TypeError, match="tuple subclass"):
+            rx.tuple_of(cls)
+
+
 def test_a_bus_and_its_c_writer_are_collected():
     b = writer()
     b.write("me.x", 0.5)
