@@ -1406,7 +1406,7 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
 
 /* tuple_of(cls): the callable t -> cls of t's items, for a tuple subclass without fields of its own (a
  * NamedTuple): what tuple.__new__(cls, t) makes, without its argument tuple and the plain tuple it copies from.
- * Bus.read and Bus.take make their Samples so, at a fifth of the cost */
+ * Bus.read and Bus.take make their Samples so */
 typedef struct {
     PyObject_HEAD
     vectorcallfunc vectorcall;
