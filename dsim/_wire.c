@@ -1080,6 +1080,12 @@ static PyTypeObject WriterType = {
     .tp_getset = writer_getset,
 };
 
+static PyObject *writer_type_check(PyObject *w) {
+    if (Py_IS_TYPE(w, &WriterType)) return w;
+    PyErr_Format(PyExc_TypeError, "a dsim._wire.Writer was expected, not %.50s", Py_TYPE(w)->tp_name);
+    return NULL;
+}
+
 /* writer(bus, plans, table, histories, lock, send_lock, condition, (period, headroom, burst)): the Writer of a
  * Bus, of its incarnation and process, whose _write_python, _end_step_python and _frame it calls for what it
  * leaves to Python, with empty pending entries and a full rate budget */
@@ -1134,6 +1140,146 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     return (PyObject *)w;
+}
+
+/* receiver(bus, peer, writer, fallback): the frame subscription's callback for one peer, zenoh sample -> None.
+ * Bus._on_frame's fast path in C: the payload's bytes, the bus's lock, the peer's plans, apply() and a wake-up
+ * of the bus's waiters; whatever that path does not take (a frame too big, a peer without plans or being
+ * synced, a frame apply() leaves to Python) goes whole to `fallback`, Bus._on_frame for that sender */
+typedef struct {
+    PyObject_HEAD
+    vectorcallfunc vectorcall;
+    PyObject *bus, *peer, *writer, *fallback, *sender;
+    PyObject *lock, *table, *queues, *live; /* the bus's */
+    Py_ssize_t max_bytes;
+} Receiver;
+
+static PyObject *s_payload, *s_to_bytes, *s_plans, *s_syncing, *s_incarnation, *s_names, *s_queue_all;
+
+static PyObject *receiver_call(Receiver *r, PyObject *const *args, size_t nargsf, PyObject *kwnames) {
+    if (PyVectorcall_NARGS(nargsf) != 1 || kwnames != NULL) {
+        PyErr_SetString(PyExc_TypeError, "a receiver takes one zenoh sample");
+        return NULL;
+    }
+    PyObject *sample = args[0];
+    PyObject *zbytes = PyObject_GetAttr(sample, s_payload);
+    PyObject *payload = zbytes == NULL ? NULL : PyObject_CallMethodNoArgs(zbytes, s_to_bytes);
+    Py_XDECREF(zbytes);
+    if (payload == NULL) return NULL;
+    PyObject *result = NULL;
+    if (PyBytes_CheckExact(payload) && PyBytes_GET_SIZE(payload) <= r->max_bytes) {
+        if (lock_take((Lock *)r->lock, -1) < 0) {
+            Py_DECREF(payload);
+            return NULL;
+        }
+        PyObject *plans = PyObject_GetAttr(r->peer, s_plans);
+        PyObject *syncing = plans == NULL ? NULL : PyObject_GetAttr(r->peer, s_syncing);
+        PyObject *inc = syncing == NULL ? NULL : PyObject_GetAttr(r->peer, s_incarnation);
+        PyObject *names = inc == NULL ? NULL : PyObject_GetAttr(r->peer, s_names);
+        PyObject *queue_all = names == NULL ? NULL : PyObject_GetAttr(r->bus, s_queue_all);
+        if (queue_all != NULL && PyDict_Check(plans) && syncing == Py_False && PyLong_Check(inc) && PyList_Check(names)) {
+            PyObject *a[9] = {payload, r->sender, inc, plans, r->table, r->queues, queue_all, r->live, names};
+            result = apply(NULL, a, 9);
+            if (result == Py_True && ((Writer *)r->writer)->waiting > 0) {
+                PyObject *ok = PyObject_CallNoArgs(((Writer *)r->writer)->notify_all);
+                Py_XDECREF(ok);
+                if (ok == NULL) Py_CLEAR(result);
+            }
+        } else if (queue_all != NULL) {
+            result = Py_NewRef(Py_None); /* not ours to take: the fallback's */
+        }
+        Py_XDECREF(plans);
+        Py_XDECREF(syncing);
+        Py_XDECREF(inc);
+        Py_XDECREF(names);
+        Py_XDECREF(queue_all);
+        lock_give((Lock *)r->lock);
+    } else {
+        result = Py_NewRef(Py_None);
+    }
+    Py_DECREF(payload);
+    if (result == NULL) return NULL;
+    if (result == Py_None) { /* all of Bus._on_frame, from the sample */
+        Py_DECREF(result);
+        return PyObject_CallOneArg(r->fallback, sample);
+    }
+    Py_DECREF(result);
+    Py_RETURN_NONE;
+}
+
+#define RECEIVER_REFS(X) X(bus) X(peer) X(writer) X(fallback) X(sender) X(lock) X(table) X(queues) X(live)
+
+static int receiver_traverse(Receiver *r, visitproc visit, void *arg) {
+#define RVISIT(f) Py_VISIT(r->f);
+    RECEIVER_REFS(RVISIT)
+    return 0;
+}
+
+static int receiver_clear(Receiver *r) {
+#define RCLEAR(f) Py_CLEAR(r->f);
+    RECEIVER_REFS(RCLEAR)
+    return 0;
+}
+
+static void receiver_dealloc(Receiver *r) {
+    PyObject_GC_UnTrack(r);
+    receiver_clear(r);
+    PyObject_GC_Del(r);
+}
+
+static PyTypeObject ReceiverType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "dsim._wire.Receiver",
+    .tp_basicsize = sizeof(Receiver),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC | Py_TPFLAGS_HAVE_VECTORCALL,
+    .tp_doc = "A peer's frame callback: receiver() makes one",
+    .tp_vectorcall_offset = offsetof(Receiver, vectorcall),
+    .tp_call = PyVectorcall_Call,
+    .tp_traverse = (traverseproc)receiver_traverse,
+    .tp_clear = (inquiry)receiver_clear,
+    .tp_dealloc = (destructor)receiver_dealloc,
+};
+
+static PyObject *receiver(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    PyObject *bus, *peer, *writer, *fallback;
+    if (!take_args("receiver", args, nargs, "oooo", &bus, &peer, &writer, &fallback)) return NULL;
+    if (writer_type_check(writer) == NULL) return NULL;
+    if (!PyCallable_Check(fallback)) {
+        PyErr_SetString(PyExc_TypeError, "receiver() argument 4 must be callable");
+        return NULL;
+    }
+    Receiver *r = PyObject_GC_New(Receiver, &ReceiverType);
+    if (r == NULL) return NULL;
+#define RNULLED(f) r->f = NULL;
+    RECEIVER_REFS(RNULLED)
+    r->vectorcall = (vectorcallfunc)receiver_call;
+    r->bus = Py_NewRef(bus);
+    r->peer = Py_NewRef(peer);
+    r->writer = Py_NewRef(writer);
+    r->fallback = Py_NewRef(fallback);
+    r->lock = Py_NewRef(((Writer *)writer)->lock);
+    r->table = Py_NewRef(((Writer *)writer)->table);
+    PyObject_GC_Track(r);
+    PyObject *rx = NULL, *max_bytes = NULL;
+    if ((r->sender = PyObject_GetAttrString(peer, "process")) == NULL
+        || (r->queues = PyObject_GetAttrString(bus, "_queues")) == NULL
+        || (rx = PyObject_GetAttrString(bus, "rx")) == NULL || (r->live = PyObject_GetAttrString(rx, "live")) == NULL
+        || (max_bytes = PyObject_GetAttrString(bus, "max_frame_bytes")) == NULL
+        || (r->max_bytes = PyLong_AsSsize_t(max_bytes)) == -1) {
+        Py_XDECREF(rx);
+        Py_XDECREF(max_bytes);
+        Py_DECREF(r);
+        return NULL;
+    }
+    Py_DECREF(rx);
+    Py_DECREF(max_bytes);
+    if (!PyUnicode_CheckExact(r->sender) || !PyDict_Check(r->queues) || !PyArray_Check(r->live)) {
+        PyErr_SetString(PyExc_TypeError, "receiver(): the peer's process must be a str, the bus's _queues a dict and rx.live an array");
+        Py_DECREF(r);
+        return NULL;
+    }
+    return (PyObject *)r;
 }
 
 /* msgpack of a frame, in the canonical form msgpack-python's Packer(use_bin_type=True) gives, packed in one pass:
@@ -1475,6 +1621,8 @@ static PyMethodDef methods[] = {
      " bytes, or None for msgpack-python"},
     {"init", init, METH_O, "init(msgpack.ExtType)"},
     {"tuple_of", tuple_of, METH_O, "tuple_of(cls) -> the callable t -> cls of t's items (cls: a NamedTuple)"},
+    {"receiver", (PyCFunction)(void (*)(void))receiver, METH_FASTCALL, "receiver(bus, peer, writer, fallback) -> a peer's"
+     " frame callback (zenoh sample -> None)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1485,7 +1633,13 @@ PyMODINIT_FUNC PyInit__wire(void) {
     s_put = PyUnicode_InternFromString("put");
     if (s_append == NULL || s_put == NULL) return NULL;
     import_array();
-    if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0 || PyType_Ready(&TupleOfType) < 0) return NULL;
+    if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0 || PyType_Ready(&TupleOfType) < 0
+        || PyType_Ready(&ReceiverType) < 0)
+        return NULL;
+    const char *interned[] = {"payload", "to_bytes", "plans", "syncing", "incarnation", "names", "_queue_all"};
+    PyObject **to[] = {&s_payload, &s_to_bytes, &s_plans, &s_syncing, &s_incarnation, &s_names, &s_queue_all};
+    for (int i = 0; i < 7; i++)
+        if ((*to[i] = PyUnicode_InternFromString(interned[i])) == NULL) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddObjectRef(m, "Lock", (PyObject *)&LockType) < 0) Py_CLEAR(m);
     return m;

@@ -21,7 +21,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from functools import partial
 from math import isfinite
-from typing import Any, Iterable, NamedTuple
+from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
 import zenoh
@@ -571,6 +571,13 @@ class Bus:
             self._log_times[key] = now
             log.error("%s: %s", self.process, message)
 
+    def _frame_callback(self, peer: Peer) -> Callable[[zenoh.Sample], None]:
+        """The callback of a peer's frame subscription: dsim._wire's receiver, Bus._on_frame's fast path in C
+        (the payload, the lock, the peer's plans, apply, the waiters woken: one C call from zenoh to the stored
+        values), which hands anything else to Bus._on_frame; without dsim._wire, Bus._on_frame itself."""
+        on_frame = partial(self._on_frame, sender=peer.process)
+        return on_frame if self._writer is None else codec.native.receiver(self, peer, self._writer, on_frame)
+
     def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
         """A frame of `sender`, or of the process its key names (wildcard subscription): turning a key into
         a str costs ~10 µs at 1 kHz, so a subscription to one process passes its name instead."""
@@ -792,9 +799,9 @@ class Bus:
             peer.syncing = interested and not self.poll
         if subscribe:
             s = self.session_name
-            on_frame = partial(self._on_frame, sender=process)
-            self._decl += [self.z.declare_subscriber(keys.frame(s, process), self._direct(on_frame)),
-                           self.z.declare_subscriber(keys.blob(s, process), self._direct(on_frame))]
+            self._decl += [
+                self.z.declare_subscriber(keys.frame(s, process), self._direct(self._frame_callback(peer))),
+                self.z.declare_subscriber(keys.blob(s, process), self._direct(partial(self._on_frame, sender=process)))]
         snapshots = self.snapshots(keys.snapshot(self.session_name, process)) if interested else []
         with self._lock:
             peer.syncing = False

@@ -168,6 +168,56 @@ def test_apply_keeps_a_senders_entry_names_by_position_and_reuses_them():
     assert c_path(b, peer, raw) is None, "a name that is not UTF-8 is the Python path's to refuse"
 
 
+class FakeSample:
+    """What a receiver reads of a zenoh sample: payload.to_bytes()."""
+
+    def __init__(self, data: bytes) -> None:
+        self.payload = type("ZBytes", (), {"to_bytes": lambda _: data})()
+
+
+def receiving(max_frame_bytes: int = codec.MAX_FRAME_BYTES) -> tuple[Bus, Peer, list, object]:
+    """A bus with peer p and its C receiver, whose fallback (Bus._on_frame's place) keeps the samples it gets."""
+    b, peer = make_bus()
+    b.max_frame_bytes = max_frame_bytes
+    fell = []
+    return b, peer, fell, rx.receiver(b, peer, b._writer, fell.append)
+
+
+def test_the_receiver_stores_a_frame_as_apply_and_hands_the_rest_whole_to_python():
+    x = SPECS[6]
+    b, peer, fell, receive = receiving()
+    assert receive(FakeSample(frame([(x.name, 1, 5, 0.5)]))) is None and not fell
+    assert b._table["p.x"][:3] == (0.5, 5, 1) and b.rx.frames == 1
+    for bad in (frame([("p.zz", 2, 5, 1.0)], seq=2), b"\x93junk"):  # unknown variable, not msgpack
+        sample = FakeSample(bad)
+        receive(sample)
+        assert fell[-1] is sample and b._table["p.x"][2] == 1
+    peer.syncing = True  # a snapshot in flight: Bus._on_frame holds the frame
+    receive(sample := FakeSample(frame([(x.name, 2, 5, 0.25)], seq=2)))
+    assert fell[-1] is sample and b._table["p.x"][2] == 1
+    peer.syncing, peer.plans = False, None
+    receive(sample)
+    assert fell[-1] is sample and len(fell) == 4
+    b, peer, fell, receive = receiving(max_frame_bytes=10)
+    receive(sample)
+    assert fell == [sample] and "p.x" not in b._table
+    with pytest.raises(TypeError, match="one zenoh sample"):
+        receive()
+    with pytest.raises(TypeError, match="Writer was expected"):
+        rx.receiver(b, peer, None, fell.append)
+
+
+def test_the_receiver_wakes_a_waiter():
+    b, peer, fell, receive = receiving()
+    got = []
+    t = threading.Thread(target=lambda: got.append(b.wait("p.x", newer_than=0, timeout=10)), daemon=True)
+    t.start()
+    wait_for(lambda: b._writer.waiting > 0, timeout=10)
+    receive(FakeSample(frame([("p.x", 1, 5, 0.5)])))
+    t.join(timeout=10)
+    assert got and got[0].value == 0.5 and not fell
+
+
 def test_the_table_keeps_arrays_of_the_spec_read_only_and_reshaped():
     b, p = make_bus()
     b._queues["p.s"] = deque(maxlen=10)

@@ -35,8 +35,8 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from dsim import codec, keys
-from dsim.bus import Bus, RxStats, zenoh_config
+from dsim import codec
+from dsim.bus import Bus, Peer, RxStats, zenoh_config
 from dsim.rate import RateLoop, lower_timer_slack
 from dsim.runtime import Process
 from dsim.spec import Var
@@ -178,7 +178,8 @@ def gaps(runs: list[list[int]]) -> int:
 # ---------------------------------------------------------------------------------------------- worker roles
 class RecordingBus(Bus):
     """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable
-    (Bus._on_frame has stored them and returned), frame-seq gaps, and the seq gaps and arrival gaps of `state`."""
+    (the frame callback, Bus._frame_callback's, has stored them and returned), and the seq gaps and arrival gaps
+    of `state`."""
 
     def __init__(self, *args: Any, source: str, state: str, **kw: Any) -> None:
         super().__init__(*args, **kw)
@@ -187,19 +188,27 @@ class RecordingBus(Bus):
         self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus.end_step)
         self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
         self.sent_ns: list[int] = []  # frame header t_ns
-        self.rx_path: list[int] = []  # readable − entry into Bus._on_frame: dsim's own share of the latency
+        self.rx_path: list[int] = []  # readable − entry into the frame callback: dsim's own share of the latency
         self.state_skips = self.state_skipped = self.stale_gaps = 0
         self._last_state = self._last_arrival = 0
 
-    def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
-        entered = time.time_ns()
-        live = self.rx.live
-        frames = live[RxStats.FRAMES]
-        super()._on_frame(sample, sender)
-        if not self.recording or live[RxStats.FRAMES] == frames or (sender or keys.last(sample.key_expr)) != self.source:
-            return  # only live frames (RxStats counts them), not blobs or catch-ups after a repair
+    def _frame_callback(self, peer: Peer) -> Callable[[zenoh.Sample], None]:
+        inner = super()._frame_callback(peer)
+        if peer.process != self.source:
+            return inner
+
+        def on_frame(sample: zenoh.Sample) -> None:
+            entered = time.time_ns()
+            frames = self.rx.live[RxStats.FRAMES]
+            inner(sample)
+            if self.recording and self.rx.live[RxStats.FRAMES] != frames:
+                self.note(entered)  # only live frames (RxStats counts them), not blobs or catch-ups after a repair
+
+        return on_frame
+
+    def note(self, entered: int) -> None:
         now = time.time_ns()
-        frame_t_ns = int(live[RxStats.LAST_T])
+        frame_t_ns = int(self.rx.live[RxStats.LAST_T])
         self.lat_frame.append(now - frame_t_ns)
         self.rx_path.append(now - entered)
         self.sent_ns.append(frame_t_ns)
@@ -619,11 +628,11 @@ NOTES = [
     "Ring: worker I owns wI.state (float64 (12,), state) and wI.stream (float64 (3,), stream) and reads those of "
     "worker (I+1)%N. Each tick: one bus.write_many of both, bus.end_step(), bus.read of the neighbour's state, "
     "bus.take of its stream.",
-    "dsim latency = time.time_ns() just after Bus._on_frame returned (subclass override: the frame is stored, "
-    "the lock released) minus the frame header t_ns set in the writer's Bus.end_step (RxStats.live keeps the last one); "
+    "dsim latency = time.time_ns() just after the neighbour's frame callback returned (Bus._frame_callback's, "
+    "wrapped by a subclass: the frame is stored, the lock released) minus the frame header t_ns set in the writer's Bus.end_step (RxStats.live keeps the last one); "
     "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
     "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit. "
-    "receive_path_us is the part spent in dsim on the receiving side: from entering Bus._on_frame (zenoh's "
+    "receive_path_us is the part spent in dsim on the receiving side: from entering the frame callback (zenoh's "
     "callback) to the same readable moment (decode, checks against the specs, store).",
     "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
     "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
