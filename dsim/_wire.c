@@ -996,23 +996,21 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused); /* after frame() 
 #define WRITER_REFS(X) X(plans) X(inc) X(table) X(histories) X(pending) X(stream_list) X(blobs) X(lock) \
     X(send_lock) X(notify_all) X(python) X(python_end_step) X(python_frame) X(process) X(pub) X(flush_at)
 
-static int writer_traverse(Writer *w, visitproc visit, void *arg) {
-#define VISIT(f) Py_VISIT(w->f);
-    WRITER_REFS(VISIT)
-    return 0;
-}
+/* a GC type's traverse, clear and dealloc, over the object fields its REFS(X) lists; REFS(NULLED) on `o`
+ * sets them all to NULL, for a constructor that may fail half way */
+#define VISITED(f) Py_VISIT(o->f);
+#define CLEARED(f) Py_CLEAR(o->f);
+#define NULLED(f) o->f = NULL;
+#define GC_HOOKS(name, Type, REFS)                                                                         \
+    static int name##_traverse(Type *o, visitproc visit, void *arg) { REFS(VISITED) return 0; }           \
+    static int name##_clear(Type *o) { REFS(CLEARED) return 0; }                                            \
+    static void name##_dealloc(Type *o) {                                                                   \
+        PyObject_GC_UnTrack(o);                                                                             \
+        name##_clear(o);                                                                                    \
+        Py_TYPE(o)->tp_free((PyObject *)o);                                                                 \
+    }
 
-static int writer_clear(Writer *w) {
-#define CLEAR(f) Py_CLEAR(w->f);
-    WRITER_REFS(CLEAR)
-    return 0;
-}
-
-static void writer_dealloc(Writer *w) {
-    PyObject_GC_UnTrack(w);
-    writer_clear(w);
-    Py_TYPE(w)->tp_free((PyObject *)w);
-}
+GC_HOOKS(writer, Writer, WRITER_REFS)
 
 static PyMethodDef writer_methods[] = {
     {"write", (PyCFunction)(void (*)(void))writer_write, METH_FASTCALL | METH_KEYWORDS, "write(name, value, t_ns=None) -> seq"},
@@ -1106,9 +1104,8 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             return NULL;
         }
     }
-    Writer *w = PyObject_GC_New(Writer, &WriterType);
+    Writer *w = PyObject_GC_New(Writer, &WriterType), *o = w;
     if (w == NULL) return NULL;
-#define NULLED(f) w->f = NULL;
     WRITER_REFS(NULLED)
     w->period = limits[0];
     w->headroom = limits[1];
@@ -1209,23 +1206,7 @@ static PyObject *receiver_call(Receiver *r, PyObject *const *args, size_t nargsf
 
 #define RECEIVER_REFS(X) X(bus) X(peer) X(writer) X(fallback) X(sender) X(lock) X(table) X(queues) X(live)
 
-static int receiver_traverse(Receiver *r, visitproc visit, void *arg) {
-#define RVISIT(f) Py_VISIT(r->f);
-    RECEIVER_REFS(RVISIT)
-    return 0;
-}
-
-static int receiver_clear(Receiver *r) {
-#define RCLEAR(f) Py_CLEAR(r->f);
-    RECEIVER_REFS(RCLEAR)
-    return 0;
-}
-
-static void receiver_dealloc(Receiver *r) {
-    PyObject_GC_UnTrack(r);
-    receiver_clear(r);
-    PyObject_GC_Del(r);
-}
+GC_HOOKS(receiver, Receiver, RECEIVER_REFS)
 
 static PyTypeObject ReceiverType = {
     PyVarObject_HEAD_INIT(NULL, 0)
@@ -1249,10 +1230,9 @@ static PyObject *receiver(PyObject *self, PyObject *const *args, Py_ssize_t narg
         PyErr_SetString(PyExc_TypeError, "receiver() argument 4 must be callable");
         return NULL;
     }
-    Receiver *r = PyObject_GC_New(Receiver, &ReceiverType);
+    Receiver *r = PyObject_GC_New(Receiver, &ReceiverType), *o = r;
     if (r == NULL) return NULL;
-#define RNULLED(f) r->f = NULL;
-    RECEIVER_REFS(RNULLED)
+    RECEIVER_REFS(NULLED)
     r->vectorcall = (vectorcallfunc)receiver_call;
     r->bus = Py_NewRef(bus);
     r->peer = Py_NewRef(peer);
@@ -1419,23 +1399,26 @@ static int put_value(Wr *w, PyObject *v) {
     return 1;
 }
 
+/* an entry's array head and its name, seq and t_ns; its value is the caller's to put */
+static int put_head(Wr *w, PyObject *name, PyObject *seq, PyObject *t) {
+    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
+    put_array(w, 4);
+    return put_value(w, name) && put_value(w, seq) && put_value(w, t);
+}
+
 /* an entry (name, seq, t_ns, value) */
 static int put_entry(Wr *w, PyObject *e) {
     if (!PyTuple_CheckExact(e) || PyTuple_GET_SIZE(e) != 4) return 0;
-    PyObject *name = PyTuple_GET_ITEM(e, 0), *seq = PyTuple_GET_ITEM(e, 1), *t = PyTuple_GET_ITEM(e, 2);
-    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
-    put_array(w, 4);
-    return put_value(w, name) && put_value(w, seq) && put_value(w, t) && put_value(w, PyTuple_GET_ITEM(e, 3));
+    return put_head(w, PyTuple_GET_ITEM(e, 0), PyTuple_GET_ITEM(e, 1), PyTuple_GET_ITEM(e, 2))
+           && put_value(w, PyTuple_GET_ITEM(e, 3));
 }
 
 /* a pending state's entry: an entry, or the table row (value, t_ns, seq, incarnation, mono_ns) the writer filed
  * under the name; a row's array is a view of its wire form, msgpack.ExtType(1, the bytes under it) */
 static int put_pending(Wr *w, PyObject *name, PyObject *e) {
     if (!PyTuple_CheckExact(e) || PyTuple_GET_SIZE(e) != 5) return put_entry(w, e);
-    PyObject *v = PyTuple_GET_ITEM(e, 0), *t = PyTuple_GET_ITEM(e, 1), *seq = PyTuple_GET_ITEM(e, 2);
-    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
-    put_array(w, 4);
-    if (!put_value(w, name) || !put_value(w, seq) || !put_value(w, t)) return 0;
+    PyObject *v = PyTuple_GET_ITEM(e, 0);
+    if (!put_head(w, name, PyTuple_GET_ITEM(e, 2), PyTuple_GET_ITEM(e, 1))) return 0;
     if (!PyArray_CheckExact(v)) return put_value(w, v);
     PyObject *wire = PyArray_BASE((PyArrayObject *)v);
     if (wire == NULL || !PyBytes_CheckExact(wire)) return 0;
