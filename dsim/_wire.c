@@ -805,9 +805,40 @@ typedef struct {
  * none can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their
  * result tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else
  * a new row */
+static int row_alone(PyObject *old) {
+    return old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5;
+}
+
+/* v written into the int o in place, when only one holder (a row that row_alone found alone) has o, so no one
+ * can see it change, as for the row itself; o is an exact int of as many digits as v needs, and v is not one
+ * of CPython's shared small ints (-5..256). 1 if done, 0 if v needs a new int. It saves an int's allocation
+ * and release, ~200 instructions, and a write's row holds three (seq, time, arrival). CPython < 3.12's layout */
+static int int_reuse(PyObject *o, int64_t v) {
+#if PY_VERSION_HEX < 0x030C0000
+    if (v <= 256 || Py_REFCNT(o) != 1 || !PyLong_CheckExact(o)) return 0;
+    digit d[(64 + PyLong_SHIFT - 1) / PyLong_SHIFT];
+    Py_ssize_t nd = 0;
+    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) d[nd++] = (digit)(u & PyLong_MASK);
+    if (Py_SIZE(o) != nd) return 0;
+    memcpy(((PyLongObject *)o)->ob_digit, d, (size_t)nd * sizeof(digit));
+    return 1;
+#else
+    (void)o;
+    (void)v;
+    return 0;
+#endif
+}
+
+/* item i of the row `alone` (one row_alone found alone, or NULL) set to v in place, as a new reference, or a
+ * new int of v */
+static PyObject *int_at(PyObject *alone, int i, int64_t v) {
+    PyObject *o = alone != NULL ? PyTuple_GET_ITEM(alone, i) : NULL;
+    return o != NULL && int_reuse(o, v) ? Py_NewRef(o) : PyLong_FromLongLong(v);
+}
+
 static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, PyObject *t, PyObject *seq,
                      PyObject *mono, PyObject **stored) {
-    if (old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5) {
+    if (row_alone(old)) {
         PyObject *items[5] = {value, t, seq, w->inc, mono};
         for (int i = 0; i < 5; i++) {
             PyObject *before = PyTuple_GET_ITEM(old, i);
@@ -873,15 +904,16 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         e->old = Py_XNewRef(last);
     }
     /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
-     * object for all */
+     * object for all, a lone write's the ints of its row before (int_at) */
     result = -1;
-    t = t_obj == Py_None ? PyLong_FromLongLong(t_ns) : Py_NewRef(t_obj);
-    mono = t == NULL ? NULL : PyLong_FromLongLong(mono_ns());
+    PyObject *lone = n == 1 && row_alone(wr[0].old) ? wr[0].old : NULL;
+    t = t_obj != Py_None ? Py_NewRef(t_obj) : int_at(lone, 1, t_ns);
+    mono = t == NULL ? NULL : int_at(lone, 4, mono_ns());
     if (mono == NULL) goto done;
     for (; stored < n; stored++) {
         Write *e = &wr[stored];
         PyObject *name = names[stored], *r = NULL;
-        PyObject *seq = PyLong_FromLongLong(e->seq);
+        PyObject *seq = int_at(row_alone(e->old) ? e->old : NULL, 2, e->seq);
         int bad = seq == NULL || store_row(w, name, e->old, e->value, t, seq, mono, &r) < 0;
         if (!bad && e->stream) {
             PyObject *entry = PyTuple_Pack(4, name, seq, t, e->wired);

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 import threading
+import time
 import weakref
 from collections import deque
 
@@ -453,7 +455,6 @@ def test_the_usual_writes_take_the_c_path_and_store_what_python_stores():
 
 
 def test_the_c_path_stamps_writes_with_the_wall_clock():
-    import time
     b = writer()
     before = time.time_ns()
     b.write("me.x", 1.0)
@@ -515,6 +516,38 @@ def test_a_row_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     row = bc._table["me.x"]
     assert id(row) == address and row[:4] == (0.125, 4, 4, bc.incarnation) and gc.is_tracked(row)
     assert bc.read("me.x").value == 0.125 and bc._pending_state["me.x"] is row
+
+
+def test_an_int_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
+    bc, _ = writers()
+    bc._pub = type("Pub", (), {"put": lambda self, payload: None})()
+
+    def write(v, t_ns=None):
+        seq = bc.write("me.x", v, t_ns)
+        bc.flush(force=True)  # the frame to come holds the row no more: the next write may reuse it
+        return seq
+
+    small = 256
+    for k in range(small):
+        write(k / 1024)
+    assert bc._table["me.x"][2] is small  # CPython's shared small int, never one of its own
+    seq, mine = write(0.5), 10**12 + 7
+    sample, t_held = bc.read("me.x"), write(0.25, t_ns=mine)
+    before = tuple(sample)
+    for _ in range(3):
+        write(0.125)
+    assert tuple(sample) == before and seq == small + 1 and mine == 10**12 + 7  # held: never changed
+    del sample, seq, t_held
+    write(0.0625)
+    row = bc._table["me.x"]
+    ints = [id(x) for x in row[1:5]]
+    del row
+    t0 = time.time_ns()
+    assert write(0.03125) == small + 7  # no one holds them: the same ints, their values new
+    row = bc._table["me.x"]
+    assert row[:3] == (0.03125, row[1], small + 7) and row[1] >= t0
+    assert ([id(x) for x in row[1:5]] == ints) == (sys.version_info < (3, 12))  # in place: CPython < 3.12's ints
+    assert row[4] >= time.monotonic_ns() - 10**9 and bc.read("me.x").seq == small + 7
 
 
 def test_the_c_writes_take_their_arguments_as_the_python_ones():
