@@ -207,6 +207,26 @@ static PyObject *entry_name(PyObject *names, Py_ssize_t k, const char *s, Py_ssi
     return name;
 }
 
+/* an exact int's value into *v: 1, or 0 if o is no exact int or past int64 (no exception set). CPython < 3.12's
+ * positive ints of up to three 30-bit digits (a time in ns is three) read directly: PyLong_AsLongLongAndOverflow
+ * costs ~50 instructions, and a frame reads two ints an entry */
+static int int_of(PyObject *o, int64_t *v) {
+    if (!PyLong_CheckExact(o)) return 0;
+#if PY_VERSION_HEX < 0x030C0000 && PyLong_SHIFT == 30
+    const digit *d = ((PyLongObject *)o)->ob_digit;
+    switch (Py_SIZE(o)) {
+    case 0: *v = 0; return 1;
+    case 1: *v = (int64_t)d[0]; return 1;
+    case 2: *v = (int64_t)d[0] | (int64_t)d[1] << 30; return 1;
+    case 3: if (d[2] < 8) { *v = (int64_t)d[0] | (int64_t)d[1] << 30 | (int64_t)d[2] << 60; return 1; } break;
+    }
+#endif
+    int overflow;
+    *v = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow || (*v == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
+    return 1;
+}
+
 static int64_t mono_ns(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -323,15 +343,10 @@ static PyObject *row(PyObject *value, PyObject *t, PyObject *seq, PyObject *inc,
  * Python must decide */
 static int row_seq(PyObject *old, PyObject *inc, int64_t incarnation, int64_t *seq) {
     if (old == NULL || !PyTuple_Check(old) || PyTuple_GET_SIZE(old) != 5) return 0;
-    int overflow = 0;
-    PyObject *row_inc = PyTuple_GET_ITEM(old, 3); /* most rows hold the writer's own incarnation object */
-    if ((row_inc != inc && PyLong_AsLongLongAndOverflow(row_inc, &overflow) != incarnation) || overflow) {
-        PyErr_Clear();
-        return 0;
-    }
-    *seq = PyLong_AsLongLongAndOverflow(PyTuple_GET_ITEM(old, 2), &overflow);
-    if (overflow || PyErr_Occurred()) { PyErr_Clear(); return -1; }
-    return 1;
+    int64_t row_inc;
+    PyObject *o = PyTuple_GET_ITEM(old, 3); /* most rows hold the writer's own incarnation object */
+    if (o != inc && (!int_of(o, &row_inc) || row_inc != incarnation)) return 0;
+    return int_of(PyTuple_GET_ITEM(old, 2), seq) ? 1 : -1;
 }
 
 /* METH_FASTCALL arguments by type letter: d dict, l list, i int, b bytes, u str, t tuple, o any; a TypeError
@@ -587,11 +602,8 @@ static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
     if (rules.vtype == S_F8) {
         if (!PyFloat_CheckExact(value) || !f8_obeys(PyFloat_AS_DOUBLE(value), &rules)) return 0;
     } else if (rules.vtype == S_I8) {
-        int overflow;
-        if (!PyLong_CheckExact(value)) return 0;
-        long long i = PyLong_AsLongLongAndOverflow(value, &overflow);
-        if (overflow || (i == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
-        if (!i8_obeys(i, &rules)) return 0;
+        int64_t i;
+        if (!int_of(value, &i) || !i8_obeys(i, &rules)) return 0;
     } else if (rules.vtype != S_B1 || !PyBool_Check(value)) {
         return 0;
     }
@@ -866,11 +878,8 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         struct timespec ts;
         clock_gettime(CLOCK_REALTIME, &ts);
         t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
-    } else {
-        int overflow;
-        if (!PyLong_CheckExact(t_obj)) return 0;
-        t_ns = PyLong_AsLongLongAndOverflow(t_obj, &overflow);
-        if (overflow || (t_ns == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
+    } else if (!int_of(t_obj, &t_ns)) {
+        return 0;
     }
     Write wr[MAX_ENTRIES];
     Py_ssize_t got = 0, stored = 0;
@@ -1160,10 +1169,7 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         Py_DECREF(w);
         return NULL;
     }
-    int overflow;
-    w->incarnation = PyLong_CheckExact(w->inc) ? PyLong_AsLongLongAndOverflow(w->inc, &overflow) : (overflow = 1);
-    if (overflow || PyErr_Occurred() || !PyUnicode_CheckExact(w->process)) {
-        PyErr_Clear();
+    if (!int_of(w->inc, &w->incarnation) || !PyUnicode_CheckExact(w->process)) {
         PyErr_SetString(PyExc_TypeError, "writer(): the bus's incarnation must be an int of int64, its process a str");
         Py_DECREF(w);
         return NULL;
@@ -1399,9 +1405,8 @@ static int put_value(Wr *w, PyObject *v) {
         unsigned char c = v == Py_True ? 0xc3 : 0xc2;
         put(w, &c, 1);
     } else if (PyLong_CheckExact(v)) {
-        int overflow;
-        long long i = PyLong_AsLongLongAndOverflow(v, &overflow);
-        if (overflow || (i == -1 && PyErr_Occurred())) { PyErr_Clear(); return 0; }
+        int64_t i;
+        if (!int_of(v, &i)) return 0;
         put_int(w, i);
     } else if (PyUnicode_CheckExact(v)) {
         Py_ssize_t n;
@@ -1433,9 +1438,16 @@ static int put_value(Wr *w, PyObject *v) {
 
 /* an entry's array head and its name, seq and t_ns; its value is the caller's to put */
 static int put_head(Wr *w, PyObject *name, PyObject *seq, PyObject *t) {
-    if (!PyUnicode_CheckExact(name) || !PyLong_CheckExact(seq) || !PyLong_CheckExact(t)) return 0;
+    int64_t s, ns;
+    if (!PyUnicode_CheckExact(name) || !int_of(seq, &s) || !int_of(t, &ns)) return 0;
     put_array(w, 4);
-    return put_value(w, name) && put_value(w, seq) && put_value(w, t);
+    if (PyUnicode_IS_COMPACT_ASCII(name)) /* most names: their UTF-8 is their data */
+        put_str(w, (const char *)PyUnicode_1BYTE_DATA(name), PyUnicode_GET_LENGTH(name));
+    else if (!put_value(w, name))
+        return 0;
+    put_int(w, s);
+    put_int(w, ns);
+    return 1;
 }
 
 /* an entry (name, seq, t_ns, value) */

@@ -782,7 +782,7 @@ def test_wrong_arguments_are_a_type_error_that_names_them(call):
 
 
 EDGES = [0, 1, 2, 4, 8, 15, 16, 17, 31, 32, 255, 256, 65535, 65536]
-INT_EDGES = [s * (2**k + d) for k in (5, 7, 8, 15, 16, 31, 32, 63) for d in (-1, 0, 1) for s in (1, -1)
+INT_EDGES = [s * (2**k + d) for k in (5, 7, 8, 15, 16, 30, 31, 32, 60, 62, 63) for d in (-1, 0, 1) for s in (1, -1)
              if -2**63 <= s * (2**k + d) < 2**63]
 
 
