@@ -655,38 +655,78 @@ static int take_params(const char *fn, PyObject *const *args, Py_ssize_t nargs, 
 /* Lock: threading.Lock's API in C (acquire(blocking=True, timeout=-1), release(), locked(), with), which
  * threading.Condition takes as its lock, and which a Writer takes and gives back without a Python-level call:
  * threading.Lock's acquire parses its arguments by keyword, two calls a write were a tenth of its work */
+/* the lock under a Lock: on Linux a POSIX semaphore of its own, which a try takes with one atomic instruction,
+ * where PyThread_acquire_lock_timed reads the monotonic clock even to try (a write's lock took 159 instructions,
+ * now 33); elsewhere CPython's own lock */
+#ifdef __linux__
+#include <errno.h>
+#include <semaphore.h>
+typedef sem_t RawLock;
+static int raw_init(RawLock *s) { return sem_init(s, 0, 1) == 0; }
+static void raw_free(RawLock *s) { sem_destroy(s); }
+static int raw_try(RawLock *s) { return sem_trywait(s) == 0; }
+static void raw_give(RawLock *s) { sem_post(s); }
+/* wait up to us (> 0) or for ever (-1), as PyThread_acquire_lock_timed with intr_flag: PY_LOCK_INTR on a signal */
+static PyLockStatus raw_wait(RawLock *s, PY_TIMEOUT_T us) {
+    int r;
+    if (us < 0) {
+        r = sem_wait(s);
+    } else {
+        struct timespec ts;
+        clock_gettime(CLOCK_MONOTONIC, &ts);
+        int64_t ns = (int64_t)ts.tv_nsec + (int64_t)(us % 1000000) * 1000;
+        ts.tv_sec += (time_t)(us / 1000000 + ns / 1000000000);
+        ts.tv_nsec = (long)(ns % 1000000000);
+        r = sem_clockwait(s, CLOCK_MONOTONIC, &ts);
+    }
+    if (r == 0) return PY_LOCK_ACQUIRED;
+    return errno == EINTR ? PY_LOCK_INTR : PY_LOCK_FAILURE;
+}
+#else
+typedef PyThread_type_lock RawLock;
+static int raw_init(RawLock *s) { return (*s = PyThread_allocate_lock()) != NULL; }
+static void raw_free(RawLock *s) { PyThread_free_lock(*s); }
+static int raw_try(RawLock *s) { return PyThread_acquire_lock_timed(*s, 0, 0) == PY_LOCK_ACQUIRED; }
+static void raw_give(RawLock *s) { PyThread_release_lock(*s); }
+static PyLockStatus raw_wait(RawLock *s, PY_TIMEOUT_T us) { return PyThread_acquire_lock_timed(*s, us, 1); }
+#endif
+
 typedef struct {
     PyObject_HEAD
-    PyThread_type_lock lock;
-    char held;
+    RawLock lock;
+    char made, held;
 } Lock;
 
 /* take the lock, waiting up to timeout_us (-1: for ever) with the GIL released: 1 taken, 0 timed out,
  * -1 with an exception (a signal handler's, while waiting) */
 static int lock_take(Lock *l, PY_TIMEOUT_T timeout_us) {
-    PyLockStatus r = PyThread_acquire_lock_timed(l->lock, 0, 0);
-    if (r != PY_LOCK_ACQUIRED && timeout_us != 0) {
+    if (!raw_try(&l->lock)) {
+        if (timeout_us == 0) return 0;
         int64_t deadline = timeout_us > 0 ? mono_ns() + (int64_t)timeout_us * 1000 : 0;
         for (;;) {
+            PyLockStatus r;
             Py_BEGIN_ALLOW_THREADS
-            r = PyThread_acquire_lock_timed(l->lock, timeout_us, 1);
+            r = raw_wait(&l->lock, timeout_us);
             Py_END_ALLOW_THREADS
-            if (r != PY_LOCK_INTR) break;
+            if (r == PY_LOCK_ACQUIRED) break;
+            if (r == PY_LOCK_FAILURE) return 0;
             if (Py_MakePendingCalls() < 0) return -1; /* a handler raised: as threading.Lock, give up */
             if (timeout_us > 0) {
                 timeout_us = (PY_TIMEOUT_T)((deadline - mono_ns()) / 1000);
-                if (timeout_us <= 0) { r = PyThread_acquire_lock_timed(l->lock, 0, 0); break; }
+                if (timeout_us <= 0) {
+                    if (raw_try(&l->lock)) break;
+                    return 0;
+                }
             }
         }
     }
-    if (r != PY_LOCK_ACQUIRED) return 0;
     l->held = 1;
     return 1;
 }
 
 static void lock_give(Lock *l) {
     l->held = 0;
-    PyThread_release_lock(l->lock);
+    raw_give(&l->lock);
 }
 
 static PyObject *lock_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) {
@@ -696,9 +736,9 @@ static PyObject *lock_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) 
     }
     Lock *l = (Lock *)type->tp_alloc(type, 0);
     if (l == NULL) return NULL;
-    l->lock = PyThread_allocate_lock();
+    l->made = (char)raw_init(&l->lock);
     l->held = 0;
-    if (l->lock == NULL) {
+    if (!l->made) {
         Py_DECREF(l);
         PyErr_SetString(PyExc_MemoryError, "cannot allocate a lock");
         return NULL;
@@ -707,9 +747,9 @@ static PyObject *lock_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) 
 }
 
 static void lock_dealloc(Lock *l) {
-    if (l->lock != NULL) {
-        if (l->held) PyThread_release_lock(l->lock);
-        PyThread_free_lock(l->lock);
+    if (l->made) {
+        if (l->held) raw_give(&l->lock);
+        raw_free(&l->lock);
     }
     Py_TYPE(l)->tp_free((PyObject *)l);
 }
@@ -812,11 +852,7 @@ typedef struct {
     Py_ssize_t waiting;                      /* threads in wait(): notify only when someone listens */
 } Writer;
 
-/* the table's row of name set to (value, t, seq, incarnation, mono), borrowed in *stored. In place when no one
- * but the table and the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL
- * none can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their
- * result tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else
- * a new row */
+/* is `old` a row that only the table and the caller (a new reference) hold: store_row may change it in place */
 static int row_alone(PyObject *old) {
     return old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5;
 }
@@ -848,6 +884,11 @@ static PyObject *int_at(PyObject *alone, int i, int64_t v) {
     return o != NULL && int_reuse(o, v) ? Py_NewRef(o) : PyLong_FromLongLong(v);
 }
 
+/* the table's row of name set to (value, t, seq, incarnation, mono), borrowed in *stored. In place when no one
+ * but the table and the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL
+ * none can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their
+ * result tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else
+ * a new row */
 static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, PyObject *t, PyObject *seq,
                      PyObject *mono, PyObject **stored) {
     if (row_alone(old)) {

@@ -586,6 +586,44 @@ def test_the_c_lock_behaves_as_threadings(make):
         lock.release()
 
 
+@pytest.mark.parametrize("timeout", [-1, 10])
+def test_a_signal_handler_interrupts_a_wait_for_the_c_lock(timeout):
+    import signal
+
+    class Interrupted(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Interrupted
+
+    lock, before = rx.Lock(), signal.signal(signal.SIGUSR1, handler)
+    main = threading.main_thread().ident
+    sender = threading.Timer(0.2, lambda: signal.pthread_kill(main, signal.SIGUSR1))
+    rescue = threading.Timer(5, lock.release)  # a wait the signal did not end ends here, and the test fails
+    try:
+        lock.acquire()
+        sender.start()
+        rescue.start()
+        t0 = time.monotonic()
+        with pytest.raises(Interrupted):
+            lock.acquire(timeout=timeout)  # held: only the handler's exception ends the wait
+        rescue.cancel()
+        assert time.monotonic() - t0 < 4  # the handler ran in the wait, not after the rescue
+    finally:
+        sender.cancel()
+        rescue.cancel()
+        signal.signal(signal.SIGUSR1, before)
+    assert lock.locked()
+    lock.release()
+    got = []
+    t = threading.Thread(target=lambda: got.append(lock.acquire()))  # a wait for ever, woken by the release
+    lock.acquire()
+    t.start()
+    lock.release()
+    t.join(timeout=10)
+    assert got == [True] and lock.locked()
+
+
 def test_a_condition_waits_and_wakes_on_the_c_lock():
     cond = threading.Condition(rx.Lock())
     box = []
