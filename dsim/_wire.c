@@ -597,14 +597,13 @@ static PyObject *encode(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 
 /* Var.encode of a scalar, for the exact Python types whose canonical value is the object itself (a float
  * for float64, an int for int64, a bool for bool): 1 with a new reference in *v, 0 for Python */
-static int encode_scalar(PyObject *plan, PyObject *value, PyObject **v) {
-    Rules rules = rules_of(plan);
-    if (rules.vtype == S_F8) {
-        if (!PyFloat_CheckExact(value) || !f8_obeys(PyFloat_AS_DOUBLE(value), &rules)) return 0;
-    } else if (rules.vtype == S_I8) {
+static int encode_scalar(const Rules *rules, PyObject *value, PyObject **v) {
+    if (rules->vtype == S_F8) {
+        if (!PyFloat_CheckExact(value) || !f8_obeys(PyFloat_AS_DOUBLE(value), rules)) return 0;
+    } else if (rules->vtype == S_I8) {
         int64_t i;
-        if (!int_of(value, &i) || !i8_obeys(i, &rules)) return 0;
-    } else if (rules.vtype != S_B1 || !PyBool_Check(value)) {
+        if (!int_of(value, &i) || !i8_obeys(i, rules)) return 0;
+    } else if (rules->vtype != S_B1 || !PyBool_Check(value)) {
         return 0;
     }
     *v = Py_NewRef(value);
@@ -839,6 +838,8 @@ static PyTypeObject LockType = {
 typedef struct {
     PyObject_HEAD
     PyObject *plans, *inc, *table, *histories;
+    PyObject *slots, *held;                  /* compiled plans (plan_of): a bytearray of Compiled, their objects */
+    size_t mask, kept;                       /* slots - 1 (a power of two less one), slots taken */
     PyObject *pending, *stream_list, *blobs; /* the next frame's entries */
     int64_t incarnation;                     /* inc's value */
     PyObject *lock, *send_lock, *notify_all; /* the bus's Locks, and its condition's notify_all */
@@ -851,6 +852,54 @@ typedef struct {
     long long frame_seq, tx_frames;
     Py_ssize_t waiting;                      /* threads in wait(): notify only when someone listens */
 } Writer;
+
+/* an output's plan compiled: its rules and kind read once, not at every write */
+typedef struct {
+    PyObject *name, *plan; /* borrowed: the writer's `held` list holds them */
+    Rules rules;
+    int stream;
+} Compiled;
+
+/* the compiled plan of the output `name`, or NULL (not an output, or Python's to judge). An open-addressed table
+ * of name objects by their hash: a process writes its outputs by the same str objects tick after tick, so most
+ * writes find theirs by one pointer comparison, without the plans dict's lookup (~120 instructions) and the
+ * plan's parsing. A slot keeps its name (in `held`), so no other object can take that address while it is
+ * there; only exact strs are kept, whose hash and equality cannot change, and slots are never reused: a table
+ * half full compiles other names into `once`, for one write */
+static const Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
+    Compiled *slots = (Compiled *)PyByteArray_AS_STRING(w->slots), *c = NULL;
+    int keep = PyUnicode_CheckExact(name);
+    if (keep) {
+        Py_hash_t h = PyObject_Hash(name);
+        if (h == -1) { PyErr_Clear(); return NULL; }
+        for (size_t i = (size_t)h & w->mask;; i = (i + 1) & w->mask) {
+            c = &slots[i];
+            if (c->name == name) return c;
+            if (c->name == NULL) break;
+        }
+    }
+    PyObject *plan = PyDict_GetItemWithError(w->plans, name);
+    if (plan == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN) {
+        PyErr_Clear();
+        return NULL;
+    }
+    Py_ssize_t k = keep ? c - slots : 0;
+    if (!keep || w->kept >= (w->mask + 1) / 2) {
+        c = once;
+    } else {
+        for (int j = 0; j < 2; j++) {
+            PyObject *before = PyList_GET_ITEM(w->held, 2 * k + j); /* None */
+            PyList_SET_ITEM(w->held, 2 * k + j, Py_NewRef(j ? plan : name));
+            Py_DECREF(before);
+        }
+        w->kept++;
+    }
+    c->plan = plan;
+    c->rules = rules_of(plan);
+    c->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
+    c->name = c == once ? NULL : name;
+    return c;
+}
 
 /* is `old` a row that only the table and the caller (a new reference) hold: store_row may change it in place */
 static int row_alone(PyObject *old) {
@@ -929,9 +978,10 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
     /* pass 1: check and encode all; nothing is stored unless every value passes */
     for (; got < n; got++) {
         Write *e = &wr[got];
-        PyObject *plan = PyDict_GetItemWithError(w->plans, names[got]);
-        PyObject *last = plan == NULL ? NULL : PyDict_GetItemWithError(w->table, names[got]);
-        if (plan == NULL || !PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != PLAN_LEN || PyErr_Occurred()) {
+        Compiled once;
+        const Compiled *c = plan_of(w, names[got], &once);
+        PyObject *last = c == NULL ? NULL : PyDict_GetItemWithError(w->table, names[got]);
+        if (c == NULL || PyErr_Occurred()) {
             PyErr_Clear();
             goto done;
         }
@@ -941,12 +991,12 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         if (last != NULL && (row_seq(last, w->inc, w->incarnation, &e->seq) != 1 || e->seq == INT64_MAX)) goto done;
         e->seq++;
         int ok;
-        e->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
+        e->stream = c->stream;
         e->wired = NULL;
-        if (PyLong_AsLong(PyTuple_GET_ITEM(plan, 0)) <= A_B1) {
-            ok = encode_array(plan, values[got], &e->value, e->stream ? &e->wired : NULL);
+        if (c->rules.vtype <= A_B1) {
+            ok = encode_array(c->plan, values[got], &e->value, e->stream ? &e->wired : NULL);
         } else {
-            ok = encode_scalar(plan, values[got], &e->value);
+            ok = encode_scalar(&c->rules, values[got], &e->value);
             if (ok == 1 && e->stream) e->wired = Py_NewRef(e->value);
         }
         if (ok < 0) result = -1;
@@ -1075,7 +1125,7 @@ static PyObject *writer_write_many(Writer *w, PyObject *const *args, Py_ssize_t 
 
 static PyObject *writer_end_step(Writer *w, PyObject *unused); /* after frame() */
 
-#define WRITER_REFS(X) X(plans) X(inc) X(table) X(histories) X(pending) X(stream_list) X(blobs) X(lock) \
+#define WRITER_REFS(X) X(plans) X(inc) X(table) X(histories) X(slots) X(held) X(pending) X(stream_list) X(blobs) X(lock) \
     X(send_lock) X(notify_all) X(python) X(python_end_step) X(python_frame) X(process) X(pub) X(flush_at)
 
 /* a GC type's traverse, clear and dealloc, over the object fields its REFS(X) lists; REFS(NULLED) on `o`
@@ -1210,6 +1260,17 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         Py_DECREF(w);
         return NULL;
     }
+    size_t n = 8;
+    while (n < 2 * (size_t)PyDict_GET_SIZE(plans)) n *= 2; /* at most half full */
+    w->mask = n - 1;
+    w->kept = 0;
+    if ((w->slots = PyByteArray_FromStringAndSize(NULL, (Py_ssize_t)(n * sizeof(Compiled)))) == NULL
+        || (w->held = PyList_New((Py_ssize_t)(2 * n))) == NULL) {
+        Py_DECREF(w);
+        return NULL;
+    }
+    memset(PyByteArray_AS_STRING(w->slots), 0, n * sizeof(Compiled));
+    for (size_t i = 0; i < 2 * n; i++) PyList_SET_ITEM(w->held, (Py_ssize_t)i, Py_NewRef(Py_None));
     if (!int_of(w->inc, &w->incarnation) || !PyUnicode_CheckExact(w->process)) {
         PyErr_SetString(PyExc_TypeError, "writer(): the bus's incarnation must be an int of int64, its process a str");
         Py_DECREF(w);

@@ -550,6 +550,23 @@ def test_an_int_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     assert row[4] >= time.monotonic_ns() - 10**9 and bc.read("me.x").seq == small + 7
 
 
+def test_writes_by_any_objects_of_a_name_store_what_python_stores():
+    bc, bp = writers()
+
+    class Name(str):
+        pass
+
+    # 200 str objects of one name, more than the writer's compiled plans keep, and str subclasses of two names
+    copies = ["".join(["me.", "x"]) for _ in range(200)] + [Name("me.x"), Name("me.k"), Name("me.s")]
+    for k, name in enumerate(copies * 2):
+        values = {name: k if name == "me.k" else value(OUT["me.s"], k) if name == "me.s" else k / 1024}
+        write_each_both(bc, bp, values)
+        write_both(bc, bp, values)
+    held = next(r for r in gc.get_referents(bc._writer) if type(r) is list and len(r) >= 16)
+    names = [n for n in held[::2] if n is not None]
+    assert 0 < len(names) <= len(held) // 4 and all(type(n) is str for n in names)  # half the slots at most
+
+
 def test_the_c_writes_take_their_arguments_as_the_python_ones():
     bc, bp = writers()
     for b in (bc, bp):
