@@ -870,8 +870,8 @@ static const Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     Compiled *slots = (Compiled *)PyByteArray_AS_STRING(w->slots), *c = NULL;
     int keep = PyUnicode_CheckExact(name);
     if (keep) {
-        Py_hash_t h = PyObject_Hash(name);
-        if (h == -1) { PyErr_Clear(); return NULL; }
+        Py_hash_t h = ((PyASCIIObject *)name)->hash; /* a str's, once hashed */
+        if (h == -1 && (h = PyObject_Hash(name)) == -1) { PyErr_Clear(); return NULL; }
         for (size_t i = (size_t)h & w->mask;; i = (i + 1) & w->mask) {
             c = &slots[i];
             if (c->name == name) return c;
@@ -1439,22 +1439,27 @@ static void grow(Wr *w, Py_ssize_t n) {
 }
 
 /* inline, as the small puts below: a frame is a few puts of a few bytes for each entry, where calls cost more
- * than the copies */
-static inline void put(Wr *w, const void *p, Py_ssize_t n) {
+ * than the copies (gcc left put_int and put_str out of line, 40 and 60 instructions a call) */
+#if defined(__GNUC__)
+#define SMALL static inline __attribute__((always_inline))
+#else
+#define SMALL static inline
+#endif
+SMALL void put(Wr *w, const void *p, Py_ssize_t n) {
     if (n > w->cap - w->n) grow(w, n);
     if (w->failed) return;
     memcpy(w->buf + w->n, p, (size_t)n);
     w->n += n;
 }
 
-static inline void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
+SMALL void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
     unsigned char b[9];
     b[0] = head;
     for (int i = 0; i < n; i++) b[1 + i] = (unsigned char)(v >> (8 * (n - 1 - i)));
     put(w, b, 1 + n);
 }
 
-static inline void put_int(Wr *w, int64_t v) {
+SMALL void put_int(Wr *w, int64_t v) {
     if (v >= 0) {
         if (v <= 0x7f) { unsigned char c = (unsigned char)v; put(w, &c, 1); }
         else if (v <= 0xff) put_be(w, 0xcc, v, 1);
@@ -1470,13 +1475,13 @@ static inline void put_int(Wr *w, int64_t v) {
     }
 }
 
-static inline void put_array(Wr *w, Py_ssize_t n) {
+SMALL void put_array(Wr *w, Py_ssize_t n) {
     if (n < 16) { unsigned char c = (unsigned char)(0x90 | n); put(w, &c, 1); }
     else if (n <= 0xffff) put_be(w, 0xdc, n, 2);
     else put_be(w, 0xdd, n, 4);
 }
 
-static inline void put_str(Wr *w, const char *s, Py_ssize_t n) {
+SMALL void put_str(Wr *w, const char *s, Py_ssize_t n) {
     if (n < 32) { unsigned char c = (unsigned char)(0xa0 | n); put(w, &c, 1); }
     else if (n <= 0xff) put_be(w, 0xd9, n, 1);
     else if (n <= 0xffff) put_be(w, 0xda, n, 2);
@@ -1485,7 +1490,7 @@ static inline void put_str(Wr *w, const char *s, Py_ssize_t n) {
 }
 
 /* msgpack ext `code` of n (< 2**32) bytes */
-static inline void put_ext(Wr *w, int8_t code, const char *data, Py_ssize_t n) {
+SMALL void put_ext(Wr *w, int8_t code, const char *data, Py_ssize_t n) {
     static const unsigned char fixed[17] = {[1] = 0xd4, [2] = 0xd5, [4] = 0xd6, [8] = 0xd7, [16] = 0xd8};
     if (n <= 16 && fixed[n]) put(w, &fixed[n], 1);
     else if (n <= 0xff) put_be(w, 0xc7, n, 1);
