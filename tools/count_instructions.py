@@ -6,7 +6,9 @@
 bench_bus's sync50 steps (`bench_bus.sync50_steps`) without zenoh, on a Bus (not opened) of 50 float64 state
 outputs whose publisher is a no-op: `write` (50 Bus.write + end_step), `write_many` (one Bus.write_many of 50 +
 end_step) and `plain_zenoh` (the baseline: the same 50 values, their entries and codec.encode_frame of them,
-put). Each step runs twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and
+put). `ring`: a bench_bus ring worker's tick, both ends in one process: the write_many of its (12,) state and
+(3,) stream and end_step, the frame handed by the publisher to a reading bus's frame callback (as zenoh's
+thread would), and that bus's read of the state and take of the stream. Each step runs twice under `valgrind --tool=callgrind` with PYTHONHASHSEED=0, with 200 warm-up ticks and
 then 0 or --ticks ticks; the difference over --ticks is one tick's instructions, the interpreter's start and
 imports cancelled.
 Needs valgrind (e.g. `apt install valgrind`)."""
@@ -21,29 +23,86 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any, Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-STEPS = ("write", "write_many", "plain_zenoh")
+STEPS = ("write", "write_many", "plain_zenoh", "ring")
 WARM_UP = 200
 
 
+class Pub:
+    """A frame publisher without zenoh: put(payload) is `deliver`, or sends nothing."""
+
+    def __init__(self, deliver: Callable[[bytes], None] | None = None) -> None:
+        if deliver is not None:
+            self.put = deliver  # type: ignore[method-assign]
+
+    def put(self, payload: bytes) -> None:
+        """The frame goes nowhere."""
+
+
+class Sample:
+    """What the frame callback reads of a zenoh sample: its payload (ZBytes), whose to_bytes() is the frame."""
+
+    def __init__(self, payload: bytes) -> None:
+        self.payload, self.frame = self, payload
+
+    def to_bytes(self) -> bytes:
+        return self.frame
+
+
+def ring_tick(end_step: Callable[[Any], None]) -> tuple[Callable[[], None], Callable[[], int]]:
+    """bench_bus.RingDsim's tick, its neighbour's frames coming from a writer in this process; and how many
+    of the neighbour's stream samples the reader took."""
+    import numpy as np
+
+    from dsim.bus import Bus, Peer
+    from dsim.spec import Var
+
+    outputs = [Var("w1.state", shape=(12,)), Var("w1.stream", shape=(3,), kind="stream")]
+    writer = Bus("count", "w1", outputs=outputs)
+    reader = Bus("count", "w0", inputs=["w1.state", "w1.stream"])
+    peer = Peer("w1", incarnation=writer.incarnation, specs={v.name: v for v in outputs},
+                streams=frozenset({"w1.stream"}))
+    peer.plans = reader._plans(peer.specs)
+    reader._peers["w1"] = peer
+    callback = reader._frame_callback(peer)
+    writer._pub = Pub(lambda payload: callback(Sample(payload)))
+    state, stream = np.zeros(12), np.zeros(3)
+    taken = [0]
+
+    def tick() -> None:
+        state[0] = stream[0] = state[0] + 1.0
+        writer.write_many({"w1.state": state, "w1.stream": stream})
+        end_step(writer)
+        reader.read("w1.state")
+        taken[0] += len(reader.take("w1.stream"))
+
+    return tick, lambda: taken[0]
+
+
 def child(step: str, ticks: int) -> None:
-    """Run one step's ticks (under callgrind): bench_bus's own sync50 steps."""
+    """Run one step's ticks (under callgrind): bench_bus's own sync50 steps, or a ring tick."""
     from dsim.bus import Bus
     from dsim.spec import Var
     from tools.bench_bus import SYNC50_NAMES, sync50_steps
 
-    bus = Bus("count", "s50w", outputs=[Var(n) for n in SYNC50_NAMES])
-    bus._pub = type("NoPub", (), {"put": lambda self, payload: None})()
-
-    def end_step() -> None:
+    def end_step(bus: Bus) -> None:
         bus._budget, bus._budget_t = 2.0, -1e9  # the rate budget always allows a frame: one per tick
         bus.end_step()
 
-    tick = sync50_steps(bus, bus._pub.put, end_step)[step]
+    taken = None
+    if step == "ring":
+        tick, taken = ring_tick(end_step)
+    else:
+        bus = Bus("count", "s50w", outputs=[Var(n) for n in SYNC50_NAMES])
+        bus._pub = Pub()
+        tick = sync50_steps(bus, bus._pub.put, lambda: end_step(bus))[step]
     for _ in range(WARM_UP + ticks):
         tick()
+    if taken is not None and taken() != WARM_UP + ticks:  # each tick's sample, or the count is of something else
+        raise SystemExit(f"ring: the reader took {taken()} of {WARM_UP + ticks} stream samples")
 
 
 def count(step: str, ticks: int) -> int:
