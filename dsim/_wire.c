@@ -49,6 +49,13 @@
 
 #define MAX_ENTRIES 512 /* a bigger frame takes the Python path */
 
+/* a small function of a hot path, inlined whatever gcc's size limits say */
+#if defined(__GNUC__)
+#define SMALL static inline __attribute__((always_inline))
+#else
+#define SMALL static inline
+#endif
+
 /* a plan: (vtype, prefix, wire_len, dtype, nonfinite, lo, hi, queued, shape); see Var.wire_plan */
 enum { A_F8, A_I8, A_B1, S_F8, S_I8, S_B1 };
 #define PLAN_LEN 9
@@ -338,6 +345,66 @@ static PyObject *row(PyObject *value, PyObject *t, PyObject *seq, PyObject *inc,
     return r;
 }
 
+/* `old` if it is a row that only the table and the caller's `refs` references hold, which store_row may change
+ * in place; else NULL */
+SMALL PyObject *row_alone(PyObject *old, Py_ssize_t refs) {
+    return old != NULL && Py_REFCNT(old) == 1 + refs && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5 ? old
+                                                                                                            : NULL;
+}
+
+/* v written into the int o in place, when only one holder (a row that row_alone found) has o, so no one
+ * can see it change, as for the row itself; o is an exact int of as many digits as v needs, and v is not one
+ * of CPython's shared small ints (-5..256). 1 if done, 0 if v needs a new int. It saves an int's allocation
+ * and release, ~200 instructions, and a write's row holds three (seq, time, arrival). CPython < 3.12's layout */
+SMALL int int_reuse(PyObject *o, int64_t v) {
+#if PY_VERSION_HEX < 0x030C0000
+    if (v <= 256 || Py_REFCNT(o) != 1 || !PyLong_CheckExact(o)) return 0;
+    digit d[(64 + PyLong_SHIFT - 1) / PyLong_SHIFT];
+    Py_ssize_t nd = 0;
+    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) d[nd++] = (digit)(u & PyLong_MASK);
+    if (Py_SIZE(o) != nd) return 0;
+    memcpy(((PyLongObject *)o)->ob_digit, d, (size_t)nd * sizeof(digit));
+    return 1;
+#else
+    (void)o;
+    (void)v;
+    return 0;
+#endif
+}
+
+/* item i of the row `alone` (one row_alone found, or NULL) set to v in place, as a new reference, or a new int
+ * of v */
+SMALL PyObject *int_at(PyObject *alone, int i, int64_t v) {
+    PyObject *o = alone != NULL ? PyTuple_GET_ITEM(alone, i) : NULL;
+    return o != NULL && int_reuse(o, v) ? Py_NewRef(o) : PyLong_FromLongLong(v);
+}
+
+/* the table's row of name set to (value, t, seq, inc, mono), borrowed in *stored. In place when the row before
+ * is `alone` (row_alone: no one but the table and the caller holds it): no reader has it, and under the GIL none
+ * can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their result
+ * tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else a
+ * new row */
+SMALL int store_row(PyObject *table, PyObject *name, PyObject *alone, PyObject *value, PyObject *t, PyObject *seq,
+                    PyObject *inc, PyObject *mono, PyObject **stored) {
+    PyObject *old = alone;
+    if (old != NULL) {
+        PyObject *items[5] = {value, t, seq, inc, mono};
+        for (int i = 0; i < 5; i++) {
+            PyObject *before = PyTuple_GET_ITEM(old, i);
+            PyTuple_SET_ITEM(old, i, Py_NewRef(items[i]));
+            Py_DECREF(before); /* after the new item is in: the row is whole whatever its release does */
+        }
+        if (!PyObject_GC_IsTracked(old)) PyObject_GC_Track(old); /* the collector untracks rows of plain numbers */
+        *stored = old;
+        return 0;
+    }
+    PyObject *r = row(value, t, seq, inc, mono);
+    int bad = r == NULL || PyDict_SetItem(table, name, r);
+    Py_XDECREF(r); /* the table holds it */
+    *stored = r;
+    return bad ? -1 : 0;
+}
+
 /* is the table row of this incarnation (inc, an int of that value, or NULL): 1 with its seq in *seq, 0 if not
  * (or no row), -1 if its seq is past int64 (stored by the Python path, which takes any msgpack int): then
  * Python must decide */
@@ -500,17 +567,15 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
             Py_XSETREF(t_obj, PyLong_FromLongLong(e->t_ns));
             t_last = e->t_ns;
         }
-        PyObject *seq = t_obj == NULL ? NULL : PyLong_FromLongLong(e->seq);
-        t = seq == NULL ? NULL : row(e->value, t_obj, seq, inc_obj, mono);
+        PyObject *alone = row_alone(old, 0), *stored = NULL;
+        PyObject *seq = t_obj == NULL ? NULL : int_at(alone, 2, e->seq);
+        int bad = seq == NULL || store_row(table, e->name, alone, e->value, t_obj, seq, inc_obj, mono, &stored) < 0;
         Py_XDECREF(seq);
-        if (t == NULL) { result = NULL; goto done; }
-        int bad = PyDict_SetItem(table, e->name, t);
         if (!bad && e->queue != NULL) {
-            PyObject *ok = PyObject_CallMethodOneArg(e->queue, s_append, t);
+            PyObject *ok = PyObject_CallMethodOneArg(e->queue, s_append, stored);
             bad = ok == NULL;
             Py_XDECREF(ok);
         }
-        Py_DECREF(t);
         if (bad) { result = NULL; goto done; }
         changed = 1;
     }
@@ -901,63 +966,6 @@ static const Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     return c;
 }
 
-/* is `old` a row that only the table and the caller (a new reference) hold: store_row may change it in place */
-static int row_alone(PyObject *old) {
-    return old != NULL && Py_REFCNT(old) == 2 && PyTuple_CheckExact(old) && PyTuple_GET_SIZE(old) == 5;
-}
-
-/* v written into the int o in place, when only one holder (a row that row_alone found alone) has o, so no one
- * can see it change, as for the row itself; o is an exact int of as many digits as v needs, and v is not one
- * of CPython's shared small ints (-5..256). 1 if done, 0 if v needs a new int. It saves an int's allocation
- * and release, ~200 instructions, and a write's row holds three (seq, time, arrival). CPython < 3.12's layout */
-static int int_reuse(PyObject *o, int64_t v) {
-#if PY_VERSION_HEX < 0x030C0000
-    if (v <= 256 || Py_REFCNT(o) != 1 || !PyLong_CheckExact(o)) return 0;
-    digit d[(64 + PyLong_SHIFT - 1) / PyLong_SHIFT];
-    Py_ssize_t nd = 0;
-    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) d[nd++] = (digit)(u & PyLong_MASK);
-    if (Py_SIZE(o) != nd) return 0;
-    memcpy(((PyLongObject *)o)->ob_digit, d, (size_t)nd * sizeof(digit));
-    return 1;
-#else
-    (void)o;
-    (void)v;
-    return 0;
-#endif
-}
-
-/* item i of the row `alone` (one row_alone found alone, or NULL) set to v in place, as a new reference, or a
- * new int of v */
-static PyObject *int_at(PyObject *alone, int i, int64_t v) {
-    PyObject *o = alone != NULL ? PyTuple_GET_ITEM(alone, i) : NULL;
-    return o != NULL && int_reuse(o, v) ? Py_NewRef(o) : PyLong_FromLongLong(v);
-}
-
-/* the table's row of name set to (value, t, seq, incarnation, mono), borrowed in *stored. In place when no one
- * but the table and the caller (`old`, a new reference) holds the row before: no reader has it, and under the GIL
- * none can take it meanwhile, so no one sees a tuple change; CPython's own zip and dict iterators reuse their
- * result tuples so. It saves a tuple, its release and a dict store for most writes, whose rows nobody read. Else
- * a new row */
-static int store_row(Writer *w, PyObject *name, PyObject *old, PyObject *value, PyObject *t, PyObject *seq,
-                     PyObject *mono, PyObject **stored) {
-    if (row_alone(old)) {
-        PyObject *items[5] = {value, t, seq, w->inc, mono};
-        for (int i = 0; i < 5; i++) {
-            PyObject *before = PyTuple_GET_ITEM(old, i);
-            PyTuple_SET_ITEM(old, i, Py_NewRef(items[i]));
-            Py_DECREF(before); /* after the new item is in: the row is whole whatever its release does */
-        }
-        if (!PyObject_GC_IsTracked(old)) PyObject_GC_Track(old); /* the collector untracks rows of plain numbers */
-        *stored = old;
-        return 0;
-    }
-    PyObject *r = row(value, t, seq, w->inc, mono);
-    int bad = r == NULL || PyDict_SetItem(w->table, name, r);
-    Py_XDECREF(r); /* the table holds it */
-    *stored = r;
-    return bad ? -1 : 0;
-}
-
 /* Bus.write_many's checks and Bus._commit in one, for n (name, value) pairs under the bus's lock: every value
  * encoded, then stored with the next seqs (new references in seq_out). 1 when stored, 0 when Python must take
  * the writes (nothing stored), -1 on an exception */
@@ -1006,15 +1014,16 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
     /* pass 2: the table row, the frame entry (and a stream's history), the seqs; one time and one arrival
      * object for all, a lone write's the ints of its row before (int_at) */
     result = -1;
-    PyObject *lone = n == 1 && row_alone(wr[0].old) ? wr[0].old : NULL;
+    PyObject *lone = n == 1 ? row_alone(wr[0].old, 1) : NULL;
     t = t_obj != Py_None ? Py_NewRef(t_obj) : int_at(lone, 1, t_ns);
     mono = t == NULL ? NULL : int_at(lone, 4, mono_ns());
     if (mono == NULL) goto done;
     for (; stored < n; stored++) {
         Write *e = &wr[stored];
         PyObject *name = names[stored], *r = NULL;
-        PyObject *seq = int_at(row_alone(e->old) ? e->old : NULL, 2, e->seq);
-        int bad = seq == NULL || store_row(w, name, e->old, e->value, t, seq, mono, &r) < 0;
+        PyObject *alone = row_alone(e->old, 1);
+        PyObject *seq = int_at(alone, 2, e->seq);
+        int bad = seq == NULL || store_row(w->table, name, alone, e->value, t, seq, w->inc, mono, &r) < 0;
         if (!bad && e->stream) {
             PyObject *entry = PyTuple_Pack(4, name, seq, t, e->wired);
             PyObject *history = entry == NULL ? NULL : PyDict_GetItemWithError(w->histories, name);
@@ -1440,11 +1449,6 @@ static void grow(Wr *w, Py_ssize_t n) {
 
 /* inline, as the small puts below: a frame is a few puts of a few bytes for each entry, where calls cost more
  * than the copies (gcc left put_int and put_str out of line, 40 and 60 instructions a call) */
-#if defined(__GNUC__)
-#define SMALL static inline __attribute__((always_inline))
-#else
-#define SMALL static inline
-#endif
 SMALL void put(Wr *w, const void *p, Py_ssize_t n) {
     if (n > w->cap - w->n) grow(w, n);
     if (w->failed) return;

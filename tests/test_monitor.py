@@ -262,17 +262,22 @@ def test_plain_snapshots_when_not_a_terminal(session):
 
 
 def test_ctrl_c_ends_the_monitor(make_bus):
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, "SIGINT is not Ctrl-C's here"
     obs = make_bus("mon", inputs=("*",), observer=True)
     out = io.StringIO()
+    sent = []
 
     def interrupt() -> None:
         wait_for(lambda: "dsim monitor" in out.getvalue(), 5, what="a first snapshot")
+        sent.append(time.monotonic())
         signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
 
     threading.Thread(target=interrupt, daemon=True).start()
     t = time.monotonic()
     assert run_monitor(obs, duration=10.0, out=out) == 0
-    assert time.monotonic() - t < 5.0
+    ran = time.monotonic() - t
+    assert sent, f"no first snapshot within 5 s (the monitor ran {ran:.2f} s)"
+    assert ran < 5.0, f"SIGINT sent {sent[0] - t:.2f} s in, the monitor ran {ran:.2f} s"
 
 
 def test_full_screen_on_a_terminal(make_bus):

@@ -170,6 +170,34 @@ def test_apply_keeps_a_senders_entry_names_by_position_and_reuses_them():
     assert c_path(b, peer, raw) is None, "a name that is not UTF-8 is the Python path's to refuse"
 
 
+def test_apply_changes_a_row_nobody_holds_in_place_and_never_one_someone_holds():
+    (bc, pc), (bp, pp) = make_bus(), make_bus()
+    x, a = SPECS[6], SPECS[0]
+
+    def both(k: int) -> None:
+        payload = frame([(x.name, k, 1000 + k, 0.25 * (k % 4)), (a.name, k, 1000 + k, a.encode(value(a, k))[1])],
+                        seq=k)
+        assert c_path(bc, pc, payload) is True
+        python_path(bp, pp, payload)
+        assert same_rows(bc._table, bp._table)
+
+    for k in range(1, 300):
+        both(k)
+    row = bc._table[x.name]
+    ids = [id(row), id(row[2])]
+    del row
+    both(300)  # no one holds it: the same tuple, and (CPython < 3.12) the same seq int, their values new
+    row = bc._table[x.name]
+    assert row[:3] == (0.0, 1300, 300) and id(row) == ids[0]
+    assert (id(row[2]) == ids[1]) == (sys.version_info < (3, 12))
+    held, sample = row, bc.read(a.name)
+    before, seen = tuple(held), tuple(sample)
+    del row
+    both(301)
+    assert tuple(held) == before and bc._table[x.name] is not held and tuple(sample) == seen  # held: never changed
+    assert bc._table[x.name][:3] == (0.25, 1301, 301) and bc.read(a.name).seq == 301
+
+
 class FakeSample:
     """What a receiver reads of a zenoh sample: payload.to_bytes()."""
 
