@@ -716,9 +716,6 @@ static int take_params(const char *fn, PyObject *const *args, Py_ssize_t nargs, 
     return 1;
 }
 
-/* Lock: threading.Lock's API in C (acquire(blocking=True, timeout=-1), release(), locked(), with), which
- * threading.Condition takes as its lock, and which a Writer takes and gives back without a Python-level call:
- * threading.Lock's acquire parses its arguments by keyword, two calls a write were a tenth of its work */
 /* the lock under a Lock: on Linux a POSIX semaphore of its own, which a try takes with one atomic instruction,
  * where PyThread_acquire_lock_timed reads the monotonic clock even to try (a write's lock took 159 instructions,
  * now 33); elsewhere CPython's own lock */
@@ -755,6 +752,9 @@ static void raw_give(RawLock *s) { PyThread_release_lock(*s); }
 static PyLockStatus raw_wait(RawLock *s, PY_TIMEOUT_T us) { return PyThread_acquire_lock_timed(*s, us, 1); }
 #endif
 
+/* Lock: threading.Lock's API in C (acquire(blocking=True, timeout=-1), release(), locked(), with), which
+ * threading.Condition takes as its lock, and which a Writer takes and gives back without a Python-level call:
+ * threading.Lock's acquire parses its arguments by keyword, two calls a write were a tenth of its work */
 typedef struct {
     PyObject_HEAD
     RawLock lock;
