@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Benchmark of the dsim bus on one machine, against plain zenoh put/subscribe of the same bytes.
 
-    python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000] [--repeat K]
+    python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000] [--repeat K [--pause S]]
 
 One zenoh router (started here, loopback only) and, one phase after another, each on its own session name:
 ring baseline (plain zenoh), ring dsim, ring baseline again, sync50 (50 scalars at --rate), idle. With
 --repeat K, all of it K times: each run's headline figures, their medians and ranges, and in how many runs
-each of the issue's targets was met.
+each of the issue's targets was met; --pause S idles S seconds before each run after the first, so that a run
+does not start under the load average the last one left (on the 2-core VM a run leaves it at 6-8).
 Workers are subprocesses of this script (hidden --worker role); they meet the parent through files
 (ready-NAME, start, NAME.json/NAME.npz) in a temporary folder. Progress goes to stderr.
 """
@@ -723,14 +724,15 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
             "loadavg_at_start": r["machine"]["loadavg_at_start"][0]}
 
 
-def repeated(runs: list[dict[str, Any]]) -> dict[str, Any]:
+def repeated(runs: list[dict[str, Any]], pause: float = 0.0) -> dict[str, Any]:
     """--repeat: every run's headline, their medians and ranges, and in how many runs each target was met.
     Each run is whole (its own rings, baselines and sync50 rounds), so a run's ratios stay within one run."""
     heads = [headline(r) for r in runs]
     spread = {k: {"median": float(np.median(v)), "min": min(v), "max": max(v)}
               for k in heads[0] if None not in (v := [h[k] for h in heads])}
     return {"machine": {**runs[0]["machine"], "loadavg_at_end": runs[-1]["machine"]["loadavg_at_end"]},
-            "config": {**runs[0]["config"], "repeat": len(runs), "wall_s": round(sum(r["config"]["wall_s"] for r in runs), 1)},
+            "config": {**runs[0]["config"], "repeat": len(runs), "pause_s": pause,
+                       "wall_s": round(sum(r["config"]["wall_s"] for r in runs), 1)},
             "runs": heads, "summary": spread, "targets": runs[0]["targets"],
             "passed_in": {k: sum(r["pass"][k] for r in runs) for k in runs[0]["pass"]},
             "pass": {k: [r["pass"][k] for r in runs] for k in runs[0]["pass"]}, "notes": NOTES}
@@ -782,6 +784,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, metavar="K",
                     help="run every phase K times, one whole run after another, and report each run's headline "
                          "figures, their medians and in how many runs each target was met (default 1: one full report)")
+    ap.add_argument("--pause", type=float, default=0.0, metavar="S",
+                    help="with --repeat, seconds to idle before each run after the first (default 0)")
     ap.add_argument("--worker", choices=sorted(ROLES), help=argparse.SUPPRESS)
     ap.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
     for hidden in ("--router", "--session", "--dir"):
@@ -789,8 +793,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.worker:
         return worker_main(a)
-    if a.n < 2 or a.seconds <= 0 or a.rate <= 0 or a.repeat < 1:
-        ap.error("--n must be >= 2, --seconds and --rate > 0, --repeat >= 1")
+    if a.n < 2 or a.seconds <= 0 or a.rate <= 0 or a.repeat < 1 or a.pause < 0:
+        ap.error("--n must be >= 2, --seconds and --rate > 0, --repeat >= 1, --pause >= 0")
 
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(zenoh_config({"mode": "router", "listen": [router_ep], "extra": zenoh_extra(a)}))
@@ -798,6 +802,9 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     try:
         for rep in range(a.repeat):
+            if rep and a.pause:
+                progress(f"idle {a.pause:g} s (loadavg {os.getloadavg()[0]:.2f})")
+                time.sleep(a.pause)
             if a.repeat > 1:
                 progress(f"run {rep + 1} of {a.repeat}")
             runs.append(one_run(a, router_ep, f"k{rep}"))
@@ -806,7 +813,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         router.close()
-    result = runs[0] if a.repeat == 1 else repeated(runs)
+    result = runs[0] if a.repeat == 1 else repeated(runs, a.pause)
     if a.repeat > 1 and not a.json:
         for k, v in result["summary"].items():
             print(f"{k:32} median {v['median']:>9g}  [{v['min']:g} .. {v['max']:g}]")
