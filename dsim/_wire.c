@@ -234,11 +234,14 @@ static int int_of(PyObject *o, int64_t *v) {
     return 1;
 }
 
-static int64_t mono_ns(void) {
+static int64_t clock_ns(clockid_t clock) {
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(clock, &ts);
     return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
 }
+
+static int64_t mono_ns(void) { return clock_ns(CLOCK_MONOTONIC); } /* time.monotonic_ns() */
+static int64_t wall_ns(void) { return clock_ns(CLOCK_REALTIME); }  /* time.time_ns() */
 
 /* a plan's value type and rules (Var.wire_plan: vtype, nonfinite, low, high) */
 typedef struct {
@@ -582,10 +585,8 @@ static PyObject *apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     {  /* RxStats.note */
         int64_t *stats = (int64_t *)PyArray_DATA((PyArrayObject *)live);
         Py_ssize_t window = PyArray_SIZE((PyArrayObject *)live) - 4;
-        struct timespec ts;
-        clock_gettime(CLOCK_REALTIME, &ts);
         stats[0]++;
-        stats[4 + stats[1] % window] = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec - t_ns;
+        stats[4 + stats[1] % window] = wall_ns() - t_ns;
         stats[1]++;
         stats[2] += changed;
         stats[3] = t_ns;
@@ -973,9 +974,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
                         PyObject **seq_out) {
     int64_t t_ns;
     if (t_obj == Py_None) {
-        struct timespec ts;
-        clock_gettime(CLOCK_REALTIME, &ts);
-        t_ns = (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+        t_ns = wall_ns();
     } else if (!int_of(t_obj, &t_ns)) {
         return 0;
     }
@@ -1656,11 +1655,9 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
     w->budget_t = now;
     lock_give((Lock *)w->lock);
 
-    struct timespec ts;
-    clock_gettime(CLOCK_REALTIME, &ts);
     w->frame_seq++;
     PyObject *seq = PyLong_FromLongLong(w->frame_seq);
-    PyObject *t = seq == NULL ? NULL : PyLong_FromLongLong((int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec);
+    PyObject *t = seq == NULL ? NULL : PyLong_FromLongLong(wall_ns());
     PyObject *zero = PyLong_FromLong(0); /* a small int: cached */
     PyObject *frame = NULL, *pub = Py_NewRef(w->pub), *ok = NULL;
     if (t != NULL) {
