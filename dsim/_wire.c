@@ -181,7 +181,7 @@ static int obeys(double v, int nonfinite, int limited, double lo, double hi) {
 }
 
 static PyObject *ext_type; /* msgpack.ExtType: init() */
-static PyObject *s_append, *s_put;
+static PyObject *s_append, *s_put; /* interned in PyInit__wire, as the receiver's names */
 
 typedef struct {
     PyObject *name;  /* new reference */
@@ -389,16 +389,15 @@ SMALL PyObject *int_at(PyObject *alone, int i, int64_t v) {
  * new row */
 SMALL int store_row(PyObject *table, PyObject *name, PyObject *alone, PyObject *value, PyObject *t, PyObject *seq,
                     PyObject *inc, PyObject *mono, PyObject **stored) {
-    PyObject *old = alone;
-    if (old != NULL) {
+    if (alone != NULL) {
         PyObject *items[5] = {value, t, seq, inc, mono};
         for (int i = 0; i < 5; i++) {
-            PyObject *before = PyTuple_GET_ITEM(old, i);
-            PyTuple_SET_ITEM(old, i, Py_NewRef(items[i]));
+            PyObject *before = PyTuple_GET_ITEM(alone, i);
+            PyTuple_SET_ITEM(alone, i, Py_NewRef(items[i]));
             Py_DECREF(before); /* after the new item is in: the row is whole whatever its release does */
         }
-        if (!PyObject_GC_IsTracked(old)) PyObject_GC_Track(old); /* the collector untracks rows of plain numbers */
-        *stored = old;
+        if (!PyObject_GC_IsTracked(alone)) PyObject_GC_Track(alone); /* the collector untracks rows of plain numbers */
+        *stored = alone;
         return 0;
     }
     PyObject *r = row(value, t, seq, inc, mono);
@@ -1764,16 +1763,15 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "dsim._wire", NULL, -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__wire(void) {
-    s_append = PyUnicode_InternFromString("append");
-    s_put = PyUnicode_InternFromString("put");
-    if (s_append == NULL || s_put == NULL) return NULL;
     import_array();
     if (PyType_Ready(&WriterType) < 0 || PyType_Ready(&LockType) < 0 || PyType_Ready(&TupleOfType) < 0
         || PyType_Ready(&ReceiverType) < 0)
         return NULL;
-    const char *interned[] = {"payload", "to_bytes", "plans", "syncing", "incarnation", "names", "_queue_all"};
-    PyObject **to[] = {&s_payload, &s_to_bytes, &s_plans, &s_syncing, &s_incarnation, &s_names, &s_queue_all};
-    for (int i = 0; i < 7; i++)
+    const char *interned[] = {"append", "put", "payload", "to_bytes", "plans", "syncing", "incarnation", "names",
+                              "_queue_all"};
+    PyObject **to[] = {&s_append, &s_put, &s_payload, &s_to_bytes, &s_plans, &s_syncing, &s_incarnation, &s_names,
+                       &s_queue_all};
+    for (size_t i = 0; i < sizeof to / sizeof to[0]; i++)
         if ((*to[i] = PyUnicode_InternFromString(interned[i])) == NULL) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddObjectRef(m, "Lock", (PyObject *)&LockType) < 0) Py_CLEAR(m);
