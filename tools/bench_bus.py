@@ -4,7 +4,8 @@
     python tools/bench_bus.py --json [--n 8] [--seconds 5] [--rate 1000] [--repeat K [--pause S]]
 
 One zenoh router (started here, loopback only) and, one phase after another, each on its own session name:
-ring baseline (plain zenoh), ring dsim, ring baseline again, sync50 (50 scalars at --rate), idle. With
+ring (N workers, each with a dsim bus and, on the same zenoh session, the plain-zenoh baseline; the two take
+turns in short slots, all workers switching together), sync50 (50 scalars at --rate), idle. With
 --repeat K, all of it K times: each run's headline figures, their medians and ranges, and in how many runs
 each of the issue's targets was met; --pause S idles S seconds before each run after the first, so that a run
 does not start under the load average the last one left (on the 2-core VM a run leaves it at 6-8).
@@ -15,6 +16,7 @@ Workers are subprocesses of this script (hidden --worker role); they meet the pa
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib.metadata
 import itertools
 import json
@@ -47,6 +49,7 @@ PRE_PERIOD = 0.01  # s between writes before the measurement, and the polling in
 START_LEAD = 0.3  # s from the start signal to the start of the measurement
 DRAIN = 0.3  # s a ring worker keeps receiving after its window
 SYNC50_ROUNDS = 5  # sync50 steps taken in turn this many times
+RING_ROUNDS = 5  # rounds of the ring's two modes, each round one slot of each
 EXIT_TIMEOUT = 20.0  # s a worker has, after its window, to exit before it is killed
 STALE_NS = 10_000_000  # a state input that got no newer value for this long counts as a stale gap
 HEAD = struct.Struct("<qq")  # baseline payload prefix: sent t_ns, frame seq
@@ -72,9 +75,16 @@ def zenoh_extra(a: argparse.Namespace) -> dict[str, Any]:
 
 
 def tune() -> None:
-    """What dsim.runtime.Process.serve() does before running: 1 ns timer slack, 1 ms GIL switch interval."""
+    """What dsim.runtime.Process.serve() does before opening its bus: 1 ns timer slack, 1 ms GIL switch interval."""
     lower_timer_slack()
     sys.setswitchinterval(0.001)
+
+
+def settle() -> None:
+    """What Process.serve() does after its setup: collect, then freeze what is left, so that no later collection
+    walks it again."""
+    gc.collect()
+    gc.freeze()
 
 
 def sleep_until(t_wall: float) -> None:
@@ -130,24 +140,64 @@ def start_after(sync: Sync, tick: Callable[[], bool]) -> float:
     raise TimeoutError(f"{sync.name}: {'no start signal' if seen else 'peer not seen'} within {READY_TIMEOUT:.0f} s")
 
 
-def timed_loop(rate: float, seconds: float, step: Callable[[], Any]) -> tuple[dict[str, Any], np.ndarray]:
-    """step() on a RateLoop for `seconds`: CPU % of one core over the window (the process's, and of it the
-    loop's own thread's: the rest is zenoh's threads and the bus's) and every tick's lateness (ns), as
-    RateLoop.wait() measured it (read from its ring buffer after each tick, so none is overwritten)."""
+Slot = tuple[str, dict[str, Any], np.ndarray, list[int]]  # step name, stats, lateness (ns), wall window [t0, t1) ns
+
+
+def interleaved_loop(rate: float, slot_s: float, steps: dict[str, Callable[[], Any]], order: list[str],
+                     counters: Callable[[], dict[str, int]] = dict) -> list[Slot]:
+    """The steps in turn on one RateLoop: slot i runs steps[order[i]] for the ticks of grid index
+    [i·n, (i+1)·n), n = round(slot_s·rate), so processes that started together switch together. Per slot: CPU %
+    of one core (the process's, and of it the loop's own thread's: the rest is zenoh's threads and the bus's), the
+    ticks, overruns and skipped ticks, the growth of each of counters(), every tick's lateness as RateLoop.wait()
+    measured it (read from its ring buffer after each tick, so none is overwritten) and the slot's wall window."""
+    per_slot = max(1, round(slot_s * rate))
     loop = RateLoop(rate)
-    late: list[float] = []
-    w0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
-    end = w0 + seconds
-    while loop.wait() < end:
+    slots: list[Slot] = []
+    slot, late, start = -1, [], {}
+
+    def mark() -> dict[str, Any]:
+        return {"wall": time.perf_counter(), "cpu": time.process_time(), "main": time.thread_time(),
+                "ns": time.time_ns(), "overruns": loop.overruns, "skipped": loop.skipped, **counters()}
+
+    while True:
+        loop.wait()
+        i = (loop.k - 1) // per_slot  # the grid index, not the ticks run: a skipped tick does not shift the slots
+        if i != slot:
+            end = mark()
+            if slot >= 0:
+                wall, cpu, main = (end[k] - start[k] for k in ("wall", "cpu", "main"))
+                stats = {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_s": cpu, "wall_s": wall,
+                         "cpu_main_pct": round(100.0 * main / wall, 2), "main_cpu_s": main,
+                         "cpu_us_per_tick": round(1e6 * cpu / max(1, len(late)), 1), "ticks": len(late),
+                         "slot": slot, **{k: end[k] - start[k] for k in ("overruns", "skipped", *counters())}}
+                slots.append((order[slot], stats, np.asarray(late) * 1e9, [start["ns"], end["ns"]]))
+            if i >= len(order):
+                return slots
+            slot, late, start = i, [], end
         late.append(loop.lateness[(loop.ticks - 1) % len(loop.lateness)])
-        step()
+        steps[order[i]]()
         loop.step_done()
-    w1, c1, m1 = time.perf_counter(), time.process_time(), time.thread_time()
-    stats = {"cpu_pct": round(100.0 * (c1 - c0) / (w1 - w0), 2), "cpu_s": c1 - c0, "wall_s": w1 - w0,
-             "cpu_main_pct": round(100.0 * (m1 - m0) / (w1 - w0), 2), "main_cpu_s": m1 - m0,
-             "cpu_us_per_tick": round(1e6 * (c1 - c0) / max(1, len(late)), 1), "ticks": len(late),
-             "overruns": loop.overruns, "skipped": loop.skipped}
-    return stats, np.asarray(late) * 1e9
+
+
+def turns(names: tuple[str, ...], rounds: int, mirrored: bool = False) -> list[str]:
+    """The slot order of `rounds` rounds of the names; mirrored, every other round reversed (A B, B A, A B, ...),
+    so that a drift of the machine over the rounds weighs on each name alike."""
+    return [n for k in range(rounds) for n in (names[::-1] if mirrored and k % 2 else names)]
+
+
+def pooled(slots: list[Slot]) -> dict[str, Any]:
+    """One step's slots as one window: CPU over their summed time, every tick's lateness, and the slots'
+    wall-clock windows (ns), by which a reader's samples are told apart."""
+    cpu, wall = sum(s["cpu_s"] for _, s, _, _ in slots), sum(s["wall_s"] for _, s, _, _ in slots)
+    main = sum(s["main_cpu_s"] for _, s, _, _ in slots)
+    ticks = sum(s["ticks"] for _, s, _, _ in slots)
+    counted = [k for k in slots[0][1] if k in ("overruns", "skipped", "tx_frames")]
+    return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_main_pct": round(100.0 * main / wall, 2),
+            "cpu_pct_rounds": [s["cpu_pct"] for _, s, _, _ in slots],
+            "cpu_us_per_tick": round(1e6 * cpu / max(1, ticks), 1), "ticks": ticks,
+            **{k: sum(s[k] for _, s, _, _ in slots) for k in counted},
+            "lateness_us": dist_us(np.concatenate([late for _, _, late, _ in slots])),
+            "windows_ns": [w for _, _, _, w in slots]}
 
 
 class Runs:
@@ -178,51 +228,47 @@ def gaps(runs: list[list[int]]) -> int:
 
 # ---------------------------------------------------------------------------------------------- worker roles
 class RecordingBus(Bus):
-    """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable
-    (the frame callback, Bus._frame_callback's, has stored them and returned), and the seq gaps and arrival gaps
-    of `state`."""
+    """A Bus that, while `recording`, notes for each live frame of `source` the moment its values are readable (the
+    frame callback, Bus._frame_callback's, has stored them and returned), with the moment it entered the
+    callback, the last live frame's header t_ns and `state`'s table row then; `frames()` makes the figures of
+    them afterwards. The note is a tuple appended, no more Python on zenoh's thread than the baseline's
+    callback runs."""
 
     def __init__(self, *args: Any, source: str, state: str, **kw: Any) -> None:
         super().__init__(*args, **kw)
         self.source, self.state = source, state
         self.recording = False
-        self.lat_frame: list[int] = []  # readable − frame header t_ns (Bus.end_step)
-        self.lat_write: list[int] = []  # readable − t_ns of the state entry (Bus.write_many)
-        self.sent_ns: list[int] = []  # frame header t_ns
-        self.rx_path: list[int] = []  # readable − entry into the frame callback: dsim's own share of the latency
-        self.state_skips = self.state_skipped = self.stale_gaps = 0
-        self._last_state = self._last_arrival = 0
+        self.marks: list[tuple[int, int, int, int, int]] = []  # entered, readable, header t_ns, state t_ns, seq
 
     def _frame_callback(self, peer: Peer) -> Callable[[zenoh.Sample], None]:
         inner = super()._frame_callback(peer)
         if peer.process != self.source:
             return inner
+        live, table, state, marks, clock = memoryview(self.rx.live), self._table, self.state, self.marks, time.time_ns
 
         def on_frame(sample: zenoh.Sample) -> None:
-            entered = time.time_ns()
-            frames = self.rx.live[RxStats.FRAMES]
+            entered, frames = clock(), live[RxStats.FRAMES]
             inner(sample)
-            if self.recording and self.rx.live[RxStats.FRAMES] != frames:
-                self.note(entered)  # only live frames (RxStats counts them), not blobs or catch-ups after a repair
+            now = clock()
+            if self.recording and live[RxStats.FRAMES] != frames:  # a live frame (RxStats counts them), not a blob
+                row = table.get(state)
+                marks.append((entered, now, live[RxStats.LAST_T], *(row[1:3] if row else (0, 0))))
 
         return on_frame
 
-    def note(self, entered: int) -> None:
-        now = time.time_ns()
-        frame_t_ns = int(self.rx.live[RxStats.LAST_T])
-        self.lat_frame.append(now - frame_t_ns)
-        self.rx_path.append(now - entered)
-        self.sent_ns.append(frame_t_ns)
-        row = self._table.get(self.state)
-        if row is not None and row[2] != self._last_state:  # this frame brought a new value of the state
-            seq = row[2]
-            self.lat_write.append(now - row[1])
-            if self._last_state and seq > self._last_state + 1:
-                self.state_skips += 1
-                self.state_skipped += seq - self._last_state - 1
-            if self._last_arrival and now - self._last_arrival > STALE_NS:
-                self.stale_gaps += 1
-            self._last_state, self._last_arrival = seq, now
+    def frames(self) -> tuple[dict[str, int], Arrays]:
+        """Of the live frames noted: readable − header t_ns (`lat`), the header t_ns (`sent`), readable −
+        entry into the callback (`rx_path`: dsim's own share of the latency), and of those that brought a new
+        value of `state` readable − its t_ns (`lat_write`); the state's seq skips and its stale gaps: no newer
+        value for more than STALE_NS beyond the writer's own pause between the two writes (in the ring it pauses
+        through the baseline's slots)."""
+        m = np.asarray(self.marks, np.int64).reshape(-1, 5)
+        new = m[(m[:, 4] != 0) & (np.diff(m[:, 4], prepend=0) != 0)]
+        step, idle = np.diff(new[:, 4]), np.diff(new[:, 1]) - np.diff(new[:, 3])
+        return ({"state_skips": int(np.sum(step > 1)), "state_skipped": int(np.sum(step[step > 1] - 1)),
+                 "stale_gaps": int(np.sum(idle > STALE_NS))},
+                {"lat": m[:, 1] - m[:, 2], "sent": m[:, 2], "rx_path": m[:, 1] - m[:, 0],
+                 "lat_write": new[:, 1] - new[:, 3]})
 
 
 class RingDsim:
@@ -268,38 +314,39 @@ class RingDsim:
 
     def results(self) -> tuple[dict[str, Any], Arrays]:
         b = self.bus
+        state, arrays = b.frames()
         return ({"sent": [self.first, self.seq], "runs": self.runs.runs, "out_of_order": self.runs.out_of_order,
                  "tx_frames": b.tx_frames - self.tx0, "deferred": self.deferred,
                  "bus_rx_lost": b.rx.lost, "bus_rx_repairs": getattr(b.rx, "repairs", None),
-                 "rx_rejected": b.rx.rejected, "state_skips": b.state_skips,
-                 "state_skipped": b.state_skipped, "stale_gaps": b.stale_gaps},
-                {"lat": np.asarray(b.lat_frame), "lat_write": np.asarray(b.lat_write), "rx_path": np.asarray(b.rx_path)})
+                 "rx_rejected": b.rx.rejected, **state}, arrays)
 
 
 class RingZenoh:
-    """Baseline ring worker: plain zenoh put/subscribe (DATA_HIGH, DROP, like Bus) of the exact frame dsim would
-    send for the same two writes, packed each tick with the current t_ns, prefixed by HEAD (t_ns, seq)."""
+    """Baseline ring worker on a zenoh session it is given (the dsim worker's own): plain put/subscribe (DATA_HIGH,
+    DROP, like Bus) of the exact frame dsim would send for the same two writes, packed each tick with the current
+    t_ns, prefixed by HEAD (t_ns, seq)."""
 
-    def __init__(self, a: argparse.Namespace) -> None:
+    def __init__(self, a: argparse.Namespace, z: zenoh.Session) -> None:
         self.me, nb = f"w{a.index}", f"w{(a.index + 1) % a.n}"
         self.key, self.nb_key = f"bench/{a.session}/{self.me}", f"bench/{a.session}/{nb}"
-        self.settings = peer_settings(a)
+        self.z = z
         self.incarnation = time.time_ns()
         self.state, self.stream = np.zeros(12), np.zeros(3)
         self.runs = Runs()
         self.lat: list[int] = []
+        self.sent: list[int] = []
         self.recording = False
         self.seq = self.first = 0
 
     def open(self) -> None:
-        self.z = zenoh.open(zenoh_config(self.settings))
         self.pub = self.z.declare_publisher(self.key, priority=zenoh.Priority.DATA_HIGH,
                                             congestion_control=zenoh.CongestionControl.DROP)
         # the same callback mode as dsim's frame subscribers (on zenoh's receiving thread), for a fair baseline
         self.sub = self.z.declare_subscriber(self.nb_key, zenoh.handlers.Callback(self.on_sample, indirect=False))
 
     def close(self) -> None:
-        self.z.close()
+        self.sub.undeclare()
+        self.pub.undeclare()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         t_ns, seq = HEAD.unpack_from(sample.payload.to_bytes())
@@ -307,6 +354,7 @@ class RingZenoh:
         self.runs.add(seq)
         if self.recording:
             self.lat.append(now - t_ns)
+            self.sent.append(t_ns)
 
     def tick(self) -> bool:
         self.seq += 1
@@ -328,28 +376,50 @@ class RingZenoh:
 
     def results(self) -> tuple[dict[str, Any], Arrays]:
         return ({"sent": [self.first, self.seq], "runs": self.runs.runs, "out_of_order": self.runs.out_of_order},
-                {"lat": np.asarray(self.lat)})
+                {"lat": np.asarray(self.lat), "sent": np.asarray(self.sent)})
+
+
+RING_MODES = ("zenoh", "dsim")
 
 
 def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
-    """Meet the ring, tick for --seconds from the common start (worker I offset by I/(N·rate)), drain, report."""
-    w = RingDsim(a) if a.worker == "ring-dsim" else RingZenoh(a)
+    """Meet the ring on dsim and on plain zenoh (one zenoh session), then from the common start (worker I offset
+    by I/(N·rate)) tick --seconds of each, the two taking turns in RING_ROUNDS mirrored rounds; drain, report both."""
     tune()
-    w.open()
+    d = RingDsim(a)
+    d.open()
+    z = RingZenoh(a, d.bus.z)
+    z.open()
+    settle()
     try:
-        t0 = start_after(sync, w.tick)
+        def both() -> bool:
+            seen = d.tick()
+            return z.tick() and seen
+
+        t0 = start_after(sync, both)
         sleep_until(t0 + a.index / (a.n * a.rate))
-        w.begin()
-        stats, late = timed_loop(a.rate, a.seconds, w.tick)
-        w.end()
+        d.begin()
+        z.begin()
+        slots = interleaved_loop(a.rate, a.seconds / RING_ROUNDS, {"dsim": d.tick, "zenoh": z.tick},
+                                 turns(RING_MODES, RING_ROUNDS, mirrored=True))
+        d.end()
+        z.end()
         drain_end = time.monotonic() + DRAIN
         while time.monotonic() < drain_end:
-            w.poll()
+            d.poll()
             time.sleep(PRE_PERIOD)
-        data, arrays = w.results()
-        sync.result({**stats, **data}, late=late, **arrays)
+        data: dict[str, Any] = {"windows_ns": [[stats["slot"], name, *window] for name, stats, _, window in slots]}
+        arrays: Arrays = {}
+        for name, w in (("dsim", d), ("zenoh", z)):
+            mine = [s for s in slots if s[0] == name]
+            stats, samples = w.results()
+            data[name] = {**pooled(mine), **stats}
+            arrays.update({f"{name}_{k}": v for k, v in samples.items()},
+                          **{f"{name}_late": np.concatenate([late for _, _, late, _ in mine])})
+        sync.result(data, **arrays)
     finally:
-        w.close()
+        z.close()
+        d.close()
     return 0
 
 
@@ -392,33 +462,16 @@ def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
     bus.open()
     zpub = bus.z.declare_publisher(f"bench/{a.session}/s50z", priority=zenoh.Priority.DATA_HIGH,
                                    congestion_control=zenoh.CongestionControl.DROP)
+    settle()
     try:
         steps = sync50_steps(bus, zpub.put, bus.end_step)
         sleep_until(start_after(sync, steps["write_many"]))
-        rounds: dict[str, list[tuple[dict[str, Any], np.ndarray, list[int]]]] = {label: [] for label in steps}
-        for _ in range(SYNC50_ROUNDS):
-            for label, step in steps.items():
-                tx0, t0 = bus.tx_frames, time.time_ns()
-                stats, late = timed_loop(a.rate, a.seconds / 2 / SYNC50_ROUNDS, step)
-                rounds[label].append(({**stats, "tx_frames": bus.tx_frames - tx0}, late, [t0, time.time_ns()]))
-        sync.result({label: pooled(r) for label, r in rounds.items()})
+        slots = interleaved_loop(a.rate, a.seconds / 2 / SYNC50_ROUNDS, steps, turns(tuple(steps), SYNC50_ROUNDS),
+                                 counters=lambda: {"tx_frames": bus.tx_frames})
+        sync.result({label: pooled([s for s in slots if s[0] == label]) for label in steps})
     finally:
         bus.close()
     return 0
-
-
-def pooled(rounds: list[tuple[dict[str, Any], np.ndarray, list[int]]]) -> dict[str, Any]:
-    """One sync50 step's rounds as one window: CPU over their summed time, every tick's lateness, and the
-    rounds' wall-clock windows (ns), by which the reader's samples are told apart."""
-    cpu, wall = sum(s["cpu_s"] for s, _, _ in rounds), sum(s["wall_s"] for s, _, _ in rounds)
-    main = sum(s["main_cpu_s"] for s, _, _ in rounds)
-    ticks = sum(s["ticks"] for s, _, _ in rounds)
-    return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_main_pct": round(100.0 * main / wall, 2),
-            "cpu_pct_rounds": [s["cpu_pct"] for s, _, _ in rounds],
-            "cpu_us_per_tick": round(1e6 * cpu / max(1, ticks), 1), "ticks": ticks,
-            **{k: sum(s[k] for s, _, _ in rounds) for k in ("overruns", "skipped", "tx_frames")},
-            "lateness_us": dist_us(np.concatenate([late for _, late, _ in rounds])),
-            "windows_ns": [w for _, _, w in rounds]}
 
 
 def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
@@ -430,6 +483,7 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
     # the baseline window's frames must go somewhere, as dsim's do: zenoh sends only to matching subscribers
     plain = bus.z.declare_subscriber(f"bench/{a.session}/s50z",
                                      zenoh.handlers.Callback(lambda s: s.payload.to_bytes(), indirect=False))
+    settle()
     try:
         t0 = start_after(sync, lambda: bus.rx.frames > 0)
         sleep_until(t0)
@@ -440,9 +494,10 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
         time.sleep(DRAIN)
         bus.recording = False
         plain.undeclare()
-        sync.result({"cpu_pct": round(cpu, 2), "frames": len(bus.lat_frame),
+        _, frames = bus.frames()
+        sync.result({"cpu_pct": round(cpu, 2), "frames": len(frames["lat"]),
                      "rx_rejected": bus.rx.rejected},
-                    lat=np.asarray(bus.lat_frame), sent=np.asarray(bus.sent_ns))
+                    lat=frames["lat"], sent=frames["sent"])
     finally:
         bus.close()
     return 0
@@ -493,7 +548,7 @@ def idle_worker(a: argparse.Namespace, sync: Sync) -> int:
 
 
 ROLES: dict[str, Callable[[argparse.Namespace, Sync], int]] = {
-    "ring-dsim": ring_worker, "ring-zenoh": ring_worker, "sync50-writer": sync50_writer,
+    "ring": ring_worker, "sync50-writer": sync50_writer,
     "sync50-reader": sync50_reader, "idle-source": idle_worker, "idle-sink": idle_worker,
 }
 
@@ -569,15 +624,13 @@ def run_phase(label: str, roles: list[tuple[str, int]], common: list[str], windo
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str, Any]:
-    """Aggregate ring phases (pooled): in each, worker I read the stream of worker (I+1) % N."""
+def ring_summary(results: list[tuple[dict[str, Any], Arrays]]) -> dict[str, Any]:
+    """One mode of the ring, pooled over its workers: worker I read the stream of worker (I+1) % N."""
     sent = received = 0
-    for phase in phases:
-        for i, (d, _) in enumerate(phase):
-            first, last = phase[(i + 1) % len(phase)][0]["sent"]
-            sent += last - first + 1
-            received += overlap(d["runs"], first, last)
-    results = [x for phase in phases for x in phase]
+    for i, (d, _) in enumerate(results):
+        first, last = results[(i + 1) % len(results)][0]["sent"]
+        sent += last - first + 1
+        received += overlap(d["runs"], first, last)
     cpus = [d["cpu_pct"] for d, _ in results]
     per_tick = [d["cpu_us_per_tick"] for d, _ in results]
     out: dict[str, Any] = {
@@ -589,7 +642,8 @@ def ring_summary(phases: list[list[tuple[dict[str, Any], Arrays]]]) -> dict[str,
                    "seq_gaps_whole_run": sum(gaps(d["runs"]) for d, _ in results),
                    "out_of_order": sum(d["out_of_order"] for d, _ in results)},
         "ticks": sum(d["ticks"] for d, _ in results), "overruns": sum(d["overruns"] for d, _ in results),
-        "skipped_ticks": sum(d["skipped"] for d, _ in results),
+        "skipped_ticks": sum(d["skipped"] for d, _ in results), "cpu_main_pct_median":
+        round(float(np.median([d["cpu_main_pct"] for d, _ in results])), 2),
         "per_worker": [{"cpu_pct": d["cpu_pct"], **{f"latency_{k}_us": v for k, v in dist_us(a["lat"]).items()
                                                      if k in ("p50", "p99")},
                         "lateness_p99_us": dist_us(a["late"])["p99"]} for d, a in results],
@@ -619,61 +673,93 @@ def machine() -> dict[str, Any]:
 
 NOTES = [
     "All processes on 127.0.0.1: one zenoh router started by the bench; workers are zenoh peers connected to it "
-    "(listen tcp/127.0.0.1:0, multicast scouting off). Every worker applies what Process.serve() does before "
-    "running (1 ns timer slack, sys.setswitchinterval(1 ms)) and runs a dsim RateLoop (sleep only, no spin). "
-    "Every process, the baseline's too, inherits the bench's environment, ZENOH_RUNTIME included "
-    "(machine.zenoh_runtime): the comparison is of the same zenoh.",
-    "Phases run one after another: ring baseline, ring dsim, ring baseline again; baseline figures pool both "
-    "baseline runs (each is also given alone). Workers start together from a common wall-clock time, worker I "
-    "offset by I/(N*rate) so that the ticks are spread over the period.",
-    "Ring: worker I owns wI.state (float64 (12,), state) and wI.stream (float64 (3,), stream) and reads those of "
-    "worker (I+1)%N. Each tick: one bus.write_many of both, bus.end_step(), bus.read of the neighbour's state, "
-    "bus.take of its stream.",
+    "(listen tcp/127.0.0.1:0, multicast scouting off). Every worker applies what Process.serve() does (1 ns "
+    "timer slack, sys.setswitchinterval(1 ms), and after opening gc.collect() and gc.freeze()) and runs a dsim "
+    "RateLoop (sleep only, no spin). Every process inherits the bench's environment, ZENOH_RUNTIME included "
+    "(machine.zenoh_runtime).",
+    "Ring: each worker process has one dsim Bus and, on that Bus's own zenoh session, the baseline's plain "
+    "publisher and subscriber: the comparison is of the same processes, sessions and zenoh threads. The two "
+    "modes take turns in ring_rounds mirrored rounds (zenoh, dsim | dsim, zenoh | ...), each slot ring_slot_s "
+    "long, on one RateLoop whose grid index picks the slot, so all workers switch together; a mode's figures "
+    "pool its slots. ratio_p50_by_round: each round's dsim p50 over its zenoh p50, of the frames sent in the "
+    "round's two slots (by the sender's slot windows), the slots of a round being side by side in time. Workers "
+    "start together from a common wall-clock time, worker I offset by I/(N*rate) so that the ticks are spread "
+    "over the period.",
+    "Ring, dsim: worker I owns wI.state (float64 (12,), state) and wI.stream (float64 (3,), stream) and reads "
+    "those of worker (I+1)%N. Each tick of a dsim slot: one bus.write_many of both, bus.end_step(), bus.read of "
+    "the neighbour's state, bus.take of its stream.",
     "dsim latency = time.time_ns() just after the neighbour's frame callback returned (Bus._frame_callback's, "
-    "wrapped by a subclass: the frame is stored, the lock released) minus the frame header t_ns set in the writer's Bus.end_step (RxStats.live keeps the last one); "
-    "every live frame of the neighbour during the window is kept. write_to_readable_latency_us uses the state "
-    "entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the rate limit. "
-    "receive_path_us is the part spent in dsim on the receiving side: from entering the frame callback (zenoh's "
-    "callback) to the same readable moment (decode, checks against the specs, store).",
-    "Baseline: per tick, codec.wire of both arrays, then t=time.time_ns(), codec.encode_frame of the same entries "
-    "dsim would send (same byte length), put(16-byte prefix (t, seq) + frame) on a publisher with DATA_HIGH/DROP; "
-    "latency = time.time_ns() in the subscriber callback after payload.to_bytes() and unpacking the prefix "
-    "(no frame decode); the callback runs on zenoh's receiving thread (indirect=False), as dsim's do.",
+    "wrapped by a subclass: the frame is stored, the lock released) minus the frame header t_ns set in the "
+    "writer's Bus.end_step (RxStats.live keeps the last one); every live frame of the neighbour during the dsim "
+    "slots is kept. The wrapper only appends a tuple of those times and the state's table row (the figures are "
+    "made after the window), about the Python the baseline's callback runs. write_to_readable_latency_us uses "
+    "the state entry's t_ns (set in write_many) instead, so it also includes validation and any deferral by the "
+    "rate limit. receive_path_us is the part spent in dsim on the receiving side: from entering the frame "
+    "callback (zenoh's callback) to the same readable moment (decode, checks against the specs, store).",
+    "Baseline (the ring's zenoh slots): per tick, codec.wire of both arrays, then t=time.time_ns(), "
+    "codec.encode_frame of the same entries dsim would send (same byte length), put(16-byte prefix (t, seq) + "
+    "frame) on a publisher with DATA_HIGH/DROP; latency = time.time_ns() in the subscriber callback after "
+    "payload.to_bytes() and unpacking the prefix (no frame decode); the callback runs on zenoh's receiving "
+    "thread (indirect=False), as dsim's do.",
     "Stream loss: seq runs of everything bus.take() returned over the worker's whole life (pre-phase, window, "
-    f"{DRAIN} s drain). stream.lost = samples of the writer's window never taken; seq_gaps_whole_run = gaps "
-    "between the runs. bus_rx_lost is Bus.rx.lost.",
+    f"{DRAIN} s drain). stream.lost = samples of the writer's window never taken; seq_gaps_whole_run = gaps between "
+    "the runs. bus_rx_lost is Bus.rx.lost.",
     "State: state is latest-value, so a skipped seq is not an error by itself. state_skips = received frames "
-    "whose state seq was more than previous+1 (state_skipped = seqs skipped); stale_gaps = arrivals more than 10 ms after the previous state arrival, i.e. a "
-    "reader's state went without any newer value for >10 ms. deferred = end_step calls that did not send at "
-    "once (tx_frames did not grow), so the flusher thread sent them later.",
+    "whose state seq was more than previous+1 (state_skipped = seqs skipped); stale_gaps = arrivals more than "
+    "10 ms after the previous state arrival beyond the writer's own pause between the two writes, i.e. a "
+    "reader's state went without any newer value for >10 ms while the writer was writing. deferred = end_step "
+    "calls that did not send at once (tx_frames did not grow), so the flusher thread sent them later.",
     "bus_rx_repairs is Bus.rx.repairs (None if this Bus has no such counter): stream gap repairs, each a meta "
-    "and a snapshot query to the owner during which its live frames are held, then merged with the snapshot in seq order.",
+    "and a snapshot query to the owner during which its live frames are held, then merged with the snapshot in "
+    "seq order.",
     "Tick lateness: RateLoop.lateness of every tick (read after each wait, so the 4096 ring buffer never wraps "
-    "unread). CPU %: time.process_time() delta / wall delta over the window, all threads of the process; "
+    "unread). CPU %: time.process_time() delta / wall delta over a step's slots, all threads of the process; "
     "cpu_us_per_tick = that CPU time / ticks run, which stays meaningful when the machine is saturated (then "
     "CPU % is capped by what the scheduler gives and ticks get skipped).",
     "sync50: one writer process owning 50 float64 scalars (state), all changed every tick at --rate, in three "
-    "steps of --seconds/2 each: 50 bus.write calls + end_step; one bus.write_many of 50 + end_step; and, as the "
-    "baseline, building the same 50 values and putting the frame write_many would send (codec.encode_frame of "
-    "the same entries) with a plain zenoh publisher (DATA_HIGH/DROP) to a plain subscriber in the reader. The "
-    "steps take turns in SYNC50_ROUNDS rounds (cpu_pct over all of a step's rounds, cpu_pct_rounds each; "
-    "cpu_main_pct the loop's own thread, by time.thread_time(): the rest is zenoh's threads and the bus's); one "
-    "reader process subscribed to s50w.* does nothing else (its cpu_pct is over all three steps).",
+    "steps of --seconds/2 each (on one RateLoop, as the ring's modes): 50 bus.write calls + end_step; one "
+    "bus.write_many of 50 + end_step; and, as the baseline, building the same 50 values and putting the frame "
+    "write_many would send (codec.encode_frame of the same entries) with a plain zenoh publisher "
+    "(DATA_HIGH/DROP) to a plain subscriber in the reader. The steps take turns in SYNC50_ROUNDS rounds "
+    "(cpu_pct over all of a step's rounds, cpu_pct_rounds each; cpu_main_pct the loop's own thread, by "
+    "time.thread_time(): the rest is zenoh's threads and the bus's); one reader process subscribed to s50w.* "
+    "does nothing else (its cpu_pct is over all three steps).",
     "idle: two dsim.runtime.Process subclasses run through Process.serve() (health thread included, it writes "
-    "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven "
-    "(rate None), whose input idle10.x never changes; CPU % of each whole process over the window.",
+    "<name>.health every 0.5 s): idle10 at 10 Hz whose step writes nothing, and idleev, event-driven (rate "
+    "None), whose input idle10.x never changes; CPU % of each whole process over the window.",
 ]
 
 
-def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str, list]], s50: tuple[float, list],
-              idle: list, wall: float) -> dict[str, Any]:
+def round_ratios(ring: list[tuple[dict[str, Any], Arrays]]) -> list[float | None]:
+    """Each round's p50 ratio, dsim over plain zenoh: of each mode, the latencies of the frames sent within
+    that round's slot of the mode, by every worker's neighbour (whose slot windows the sent times are put in)."""
+    p50: dict[int, tuple[str, float | None]] = {}
+    slots: dict[int, list[np.ndarray]] = {}
+    names: dict[int, str] = {}
+    for i, (_, arr) in enumerate(ring):
+        for j, name, t0, t1 in ring[(i + 1) % len(ring)][0]["windows_ns"]:
+            sent = arr[f"{name}_sent"]
+            slots.setdefault(j, []).append(arr[f"{name}_lat"][(sent >= t0) & (sent < t1)])
+            names[j] = name
+    for j, parts in slots.items():
+        x = np.concatenate(parts)
+        p50[j] = (names[j], float(np.median(x)) if len(x) else None)
+    ratios = []
+    for k in range(RING_ROUNDS):
+        by = dict(p50[j] for j in (2 * k, 2 * k + 1) if j in p50)
+        ratios.append(round(by["dsim"] / by["zenoh"], 3) if by.get("dsim") and by.get("zenoh") else None)
+    return ratios
+
+
+def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[dict[str, Any], Arrays]],
+              s50: tuple[float, list], idle: list, wall: float) -> dict[str, Any]:
     """The report: every phase summarised, the issue's targets and whether they are met, and the notes."""
-    base_runs = [r for kind, r in ring if kind == "ring-zenoh"]
-    baseline = ring_summary(base_runs)
-    baseline["runs"] = [ring_summary([r])["latency_us"] for r in base_runs]
-    dsim = ring_summary([r for kind, r in ring if kind == "ring-dsim"])
+    mode = {m: ring_summary([(d[m], {k[len(m) + 1:]: v for k, v in arr.items() if k.startswith(f"{m}_")})
+                             for d, arr in ring]) for m in RING_MODES}
+    dsim, baseline = mode["dsim"], mode["zenoh"]
     ratio = (round(dsim["latency_us"]["p50"] / baseline["latency_us"]["p50"], 3)
              if dsim["latency_us"]["p50"] and baseline["latency_us"]["p50"] else None)
+    by_round = round_ratios(ring)
 
     _, ((writer, _), (reader, arr)) = s50
 
@@ -702,15 +788,19 @@ def summarise(a: argparse.Namespace, info: dict[str, Any], ring: list[tuple[str,
     return {"machine": {**info, "loadavg_at_end": [round(x, 2) for x in os.getloadavg()]},
             "config": {"n": a.n, "seconds": a.seconds, "rate_hz": a.rate, "zenoh_extra": zenoh_extra(a),
                        "wall_s": round(wall, 1),
-                       "order": [kind for kind, _ in ring] + ["sync50", "idle"]},
-            "ring": {"dsim": dsim, "baseline": baseline, "ratio_p50_dsim_over_baseline": ratio},
+                       "order": ["ring: dsim and plain zenoh in turn", "sync50", "idle"],
+                       "ring_rounds": RING_ROUNDS, "ring_slot_s": a.seconds / RING_ROUNDS},
+            "ring": {"dsim": dsim, "baseline": baseline, "ratio_p50_dsim_over_baseline": ratio,
+                     "ratio_p50_by_round": by_round},
             "sync50": sync50, "idle": idle_out, "targets": targets, "pass": passed, "notes": NOTES}
 
 
 def headline(r: dict[str, Any]) -> dict[str, Any]:
     """One run's figures that the issue's targets are about, flat."""
     d, b, s = r["ring"]["dsim"], r["ring"]["baseline"], r["sync50"]
+    rounds = [x for x in r["ring"]["ratio_p50_by_round"] if x is not None]
     return {"ring_ratio_p50": r["ring"]["ratio_p50_dsim_over_baseline"],
+            "ring_ratio_p50_rounds_median": float(np.median(rounds)) if rounds else None,
             "ring_dsim_p50_us": d["latency_us"]["p50"], "ring_dsim_p99_us": d["latency_us"]["p99"],
             "ring_baseline_p50_us": b["latency_us"]["p50"], "ring_baseline_p99_us": b["latency_us"]["p99"],
             "ring_dsim_lateness_p99_us": d["tick_lateness_us"]["p99"],
@@ -742,7 +832,8 @@ def print_text(r: dict[str, Any]) -> None:
     """A few lines of headline figures, without --json."""
     d, b = r["ring"]["dsim"], r["ring"]["baseline"]
     print(f"ring latency µs  dsim {d['latency_us']}\n                 zenoh {b['latency_us']}")
-    print(f"ratio p50 {r['ring']['ratio_p50_dsim_over_baseline']}  tick lateness µs {d['tick_lateness_us']}")
+    print(f"ratio p50 {r['ring']['ratio_p50_dsim_over_baseline']} (by round {r['ring']['ratio_p50_by_round']})  "
+          f"tick lateness µs {d['tick_lateness_us']}")
     print(f"cpu % dsim {d['cpu_pct']} zenoh {b['cpu_pct']}  cpu µs/tick dsim {d['cpu_us_per_tick']} "
           f"zenoh {b['cpu_us_per_tick']}  stream {d['stream']}")
     print(f"sync50 cpu % write {r['sync50']['write']['cpu_pct']} write_many {r['sync50']['write_many']['cpu_pct']} "
@@ -759,10 +850,7 @@ def one_run(a: argparse.Namespace, router_ep: str, tag: str) -> dict[str, Any]:
         return ["--n", str(a.n), "--router", router_ep, "--session", f"b{os.getpid()}{tag}{session}",
                 "--seconds", repr(seconds), "--rate", repr(a.rate), "--zenoh-extra", a.zenoh_extra]
 
-    ring = []
-    for k, kind in enumerate(("ring-zenoh", "ring-dsim", "ring-zenoh")):
-        ring.append((kind, run_phase(f"{kind}{k}", [(kind, i) for i in range(a.n)], common(f"r{k}", a.seconds),
-                                     a.seconds + DRAIN)[1]))
+    ring = run_phase("ring", [("ring", i) for i in range(a.n)], common("r", a.seconds), 2 * a.seconds + DRAIN)[1]
     s50 = run_phase("sync50", [("sync50-writer", 0), ("sync50-reader", 0)], common("s", a.seconds),
                     1.5 * a.seconds + DRAIN)
     idle_s = max(2.0, a.seconds / 2)
