@@ -140,6 +140,7 @@ def start_after(sync: Sync, tick: Callable[[], bool]) -> float:
     raise TimeoutError(f"{sync.name}: {'no start signal' if seen else 'peer not seen'} within {READY_TIMEOUT:.0f} s")
 
 
+MARK_CLOCKS = ("wall", "cpu", "main", "ns")  # a slot mark's clocks; its other entries are counts
 Slot = tuple[str, dict[str, Any], np.ndarray, list[int]]  # step name, stats, lateness (ns), wall window [t0, t1) ns
 
 
@@ -169,7 +170,7 @@ def interleaved_loop(rate: float, slot_s: float, steps: dict[str, Callable[[], A
                 stats = {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_s": cpu, "wall_s": wall,
                          "cpu_main_pct": round(100.0 * main / wall, 2), "main_cpu_s": main,
                          "cpu_us_per_tick": round(1e6 * cpu / max(1, len(late)), 1), "ticks": len(late),
-                         "slot": slot, **{k: end[k] - start[k] for k in ("overruns", "skipped", *counters())}}
+                         "slot": slot, **{k: end[k] - start[k] for k in end if k not in MARK_CLOCKS}}
                 slots.append((order[slot], stats, np.asarray(late) * 1e9, [start["ns"], end["ns"]]))
             if i >= len(order):
                 return slots
