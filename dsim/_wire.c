@@ -643,7 +643,20 @@ static int encode_array(PyObject *plan, PyObject *value, PyObject **arr, PyObjec
     }
     PyTuple_SET_ITEM(*ext, 0, PyLong_FromLong(1)); /* a small int: cached, cannot fail */
     PyTuple_SET_ITEM(*ext, 1, wire);
+    /* an int, bytes and no __dict__ yet (none is ever set): it can be in no cycle. A stream's history keeps its
+     * last 2000 samples' wire forms for seconds, and every collection until they die would walk them */
+    PyObject_GC_UnTrack(*ext);
     return 1;
+}
+
+/* untrack a tuple none of whose items the collector tracks (a stream's history entry: name, ints and an untracked
+ * wire form), as the collector itself untracks such tuples, but before the first collection has to walk it */
+SMALL void untrack_atomic(PyObject *t) {
+    for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(t); i++) {
+        PyObject *o = PyTuple_GET_ITEM(t, i);
+        if (PyObject_IS_GC(o) && PyObject_GC_IsTracked(o)) return;
+    }
+    PyObject_GC_UnTrack(t);
 }
 
 static PyObject *encode(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -1024,6 +1037,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         int bad = seq == NULL || store_row(w->table, name, alone, e->value, t, seq, w->inc, mono, &r) < 0;
         if (!bad && e->stream) {
             PyObject *entry = PyTuple_Pack(4, name, seq, t, e->wired);
+            if (entry != NULL) untrack_atomic(entry);
             PyObject *history = entry == NULL ? NULL : PyDict_GetItemWithError(w->histories, name);
             bad = history == NULL || PyList_Append(w->stream_list, entry);
             if (!bad) {

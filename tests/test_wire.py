@@ -482,6 +482,30 @@ def test_the_usual_writes_take_the_c_path_and_store_what_python_stores():
     assert bc._pending_state["me.a"] is bc._table["me.a"] and isinstance(bp._pending_state["me.a"][3], msgpack.ExtType)
 
 
+def test_a_streams_history_is_left_out_of_every_collection():
+    """A stream's history holds its last samples for seconds: the C writer's entries (a name, ints and a wire form
+    of an int and bytes, or a plain number) are untracked, so no collection walks them, and a snapshot packs
+    them as the Python path's."""
+    outputs = [Var("me.s", shape=(3,), kind="stream"), Var("me.q", kind="stream")]
+    bc, bp = Bus("s", "me", outputs=outputs), Bus("s", "me", outputs=outputs)
+    bp._writer, bp._tx = None, _SendState()
+    del bp.write, bp.write_many, bp.end_step
+    bp.incarnation = bc.incarnation
+
+    def samples(b: Bus) -> None:
+        for k in range(100):
+            b.write_many({"me.s": np.full(3, float(k)), "me.q": float(k)}, 5_000 + k)
+
+    gc.collect()
+    tracked = len(gc.get_objects())
+    samples(bc)
+    assert len(gc.get_objects()) - tracked < 20  # of 200 samples, each an entry and most a wire form
+    assert not any(gc.is_tracked(e) or gc.is_tracked(e[3]) for n in bc._history for e in bc._history[n])
+    samples(bp)
+    assert all(same_entries(bc._history[n], bp._history[n]) for n in bc._history) and len(bc._history["me.s"]) == 100
+    assert msgpack.unpackb(bc.snapshot_frame())[6] == msgpack.unpackb(bp.snapshot_frame())[6]
+
+
 def test_the_c_path_stamps_writes_with_the_wall_clock():
     b = writer()
     before = time.time_ns()

@@ -16,6 +16,7 @@ Needs valgrind (e.g. `apt install valgrind`)."""
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import re
@@ -42,14 +43,26 @@ class Pub:
         """The frame goes nowhere."""
 
 
-class Sample:
-    """What the frame callback reads of a zenoh sample: its payload (ZBytes), whose to_bytes() is the frame."""
+class Payload:
+    """A zenoh sample's payload (ZBytes): to_bytes() is the frame."""
 
-    def __init__(self, payload: bytes) -> None:
-        self.payload, self.frame = self, payload
+    __slots__ = ("frame",)
+
+    def __init__(self, frame: bytes) -> None:
+        self.frame = frame
 
     def to_bytes(self) -> bytes:
         return self.frame
+
+
+class Sample:
+    """What the frame callback reads of a zenoh sample: its payload. Not its own payload, as it once was: that
+    made each tick's sample a reference cycle, which only the collector freed (~2k instructions a tick)."""
+
+    __slots__ = ("payload",)
+
+    def __init__(self, frame: bytes) -> None:
+        self.payload = Payload(frame)
 
 
 def ring_tick(end_step: Callable[[Any], None]) -> tuple[Callable[[], None], Callable[[], int]]:
@@ -99,6 +112,8 @@ def child(step: str, ticks: int) -> None:
         bus = Bus("count", "s50w", outputs=[Var(n) for n in SYNC50_NAMES])
         bus._pub = Pub()
         tick = sync50_steps(bus, bus._pub.put, lambda: end_step(bus))[step]
+    gc.collect()
+    gc.freeze()  # as Process.serve does after setup: no collection walks the imports' objects again
     for _ in range(WARM_UP + ticks):
         tick()
     if taken is not None and taken() != WARM_UP + ticks:  # each tick's sample, or the count is of something else
