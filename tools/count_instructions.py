@@ -57,7 +57,7 @@ class Payload:
 
 class Sample:
     """What the frame callback reads of a zenoh sample: its payload. Not its own payload, as it once was: that
-    made each tick's sample a reference cycle, which only the collector freed (~2k instructions a tick)."""
+    made each tick's sample a reference cycle, which only the collector freed (~1k instructions a tick)."""
 
     __slots__ = ("payload",)
 
