@@ -31,7 +31,7 @@ def test_each_slot_runs_its_step_for_the_ticks_it_reports():
     assert indices and indices == sorted(set(indices))  # in order; a slot that a stall skipped whole is missing
     assert all(name == order[s["slot"]] for name, s, _, _ in slots)
     assert [name for name, s, _, _ in slots for _ in range(s["ticks"])] == ran  # every tick ran its slot's step
-    assert all(s["ticks"] == len(late) and s["marks"] == 1 for _, s, late, _ in slots)  # counters grow by a mark
+    assert all(s["ticks"] == len(late) and s["counts"]["marks"] == 1 for _, s, late, _ in slots)  # a mark each
     windows = [w for _, _, _, w in slots]
     assert all(t0 < t1 for t0, t1 in windows)
     assert all(a[1] == b[0] for a, b in zip(windows, windows[1:]))  # one slot ends where the next begins

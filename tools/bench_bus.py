@@ -149,8 +149,9 @@ def interleaved_loop(rate: float, slot_s: float, steps: dict[str, Callable[[], A
     """The steps in turn on one RateLoop: slot i runs steps[order[i]] for the ticks of grid index
     [i·n, (i+1)·n), n = round(slot_s·rate), so processes that started together switch together. Per slot: CPU %
     of one core (the process's, and of it the loop's own thread's: the rest is zenoh's threads and the bus's), the
-    ticks, overruns and skipped ticks, the growth of each of counters(), every tick's lateness as RateLoop.wait()
-    measured it (read from its ring buffer after each tick, so none is overwritten) and the slot's wall window."""
+    ticks, in `counts` the overruns, skipped ticks and growth of each of counters(), every tick's lateness as
+    RateLoop.wait() measured it (read from its ring buffer after each tick, so none is overwritten) and the slot's
+    wall window."""
     per_slot = max(1, round(slot_s * rate))
     loop = RateLoop(rate)
     slots: list[Slot] = []
@@ -170,7 +171,7 @@ def interleaved_loop(rate: float, slot_s: float, steps: dict[str, Callable[[], A
                 stats = {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_s": cpu, "wall_s": wall,
                          "cpu_main_pct": round(100.0 * main / wall, 2), "main_cpu_s": main,
                          "cpu_us_per_tick": round(1e6 * cpu / max(1, len(late)), 1), "ticks": len(late),
-                         "slot": slot, **{k: end[k] - start[k] for k in end if k not in MARK_CLOCKS}}
+                         "slot": slot, "counts": {k: end[k] - start[k] for k in end if k not in MARK_CLOCKS}}
                 slots.append((order[slot], stats, np.asarray(late) * 1e9, [start["ns"], end["ns"]]))
             if i >= len(order):
                 return slots
@@ -192,11 +193,10 @@ def pooled(slots: list[Slot]) -> dict[str, Any]:
     cpu, wall = sum(s["cpu_s"] for _, s, _, _ in slots), sum(s["wall_s"] for _, s, _, _ in slots)
     main = sum(s["main_cpu_s"] for _, s, _, _ in slots)
     ticks = sum(s["ticks"] for _, s, _, _ in slots)
-    counted = [k for k in slots[0][1] if k in ("overruns", "skipped", "tx_frames")]
     return {"cpu_pct": round(100.0 * cpu / wall, 2), "cpu_main_pct": round(100.0 * main / wall, 2),
             "cpu_pct_rounds": [s["cpu_pct"] for _, s, _, _ in slots],
             "cpu_us_per_tick": round(1e6 * cpu / max(1, ticks), 1), "ticks": ticks,
-            **{k: sum(s[k] for _, s, _, _ in slots) for k in counted},
+            **{k: sum(s["counts"][k] for _, s, _, _ in slots) for k in slots[0][1]["counts"]},
             "lateness_us": dist_us(np.concatenate([late for _, _, late, _ in slots])),
             "windows_ns": [w for _, _, _, w in slots]}
 
@@ -734,17 +734,13 @@ NOTES = [
 def round_ratios(ring: list[tuple[dict[str, Any], Arrays]]) -> list[float | None]:
     """Each round's p50 ratio, dsim over plain zenoh: of each mode, the latencies of the frames sent within
     that round's slot of the mode, by every worker's neighbour (whose slot windows the sent times are put in)."""
-    p50: dict[int, tuple[str, float | None]] = {}
-    slots: dict[int, list[np.ndarray]] = {}
-    names: dict[int, str] = {}
+    slots: dict[int, tuple[str, list[np.ndarray]]] = {}
     for i, (_, arr) in enumerate(ring):
         for j, name, t0, t1 in ring[(i + 1) % len(ring)][0]["windows_ns"]:
             sent = arr[f"{name}_sent"]
-            slots.setdefault(j, []).append(arr[f"{name}_lat"][(sent >= t0) & (sent < t1)])
-            names[j] = name
-    for j, parts in slots.items():
-        x = np.concatenate(parts)
-        p50[j] = (names[j], float(np.median(x)) if len(x) else None)
+            slots.setdefault(j, (name, []))[1].append(arr[f"{name}_lat"][(sent >= t0) & (sent < t1)])
+    p50 = {j: (name, float(np.median(x)) if len(x := np.concatenate(parts)) else None)
+           for j, (name, parts) in slots.items()}
     ratios = []
     for k in range(RING_ROUNDS):
         by = dict(p50[j] for j in (2 * k, 2 * k + 1) if j in p50)
