@@ -581,6 +581,8 @@ class Bus:
     def _on_frame(self, sample: zenoh.Sample, sender: str | None = None) -> None:
         """A frame of `sender`, or of the process its key names (wildcard subscription): turning a key into
         a str costs ~10 µs at 1 kHz, so a subscription to one process passes its name instead."""
+        if codec.native is not None:
+            codec.native.keep_thread_state()  # zenoh's thread: see dsim/_wire.c keep_state
         if sender is None:
             sender = keys.last(sample.key_expr)
             if sender == self.process:

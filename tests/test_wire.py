@@ -17,13 +17,14 @@ from collections import deque
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsim import codec
-from dsim.bus import Bus, Peer, RxStats, _SendState
+from dsim.bus import Bus, Peer, RxStats, _SendState, zenoh_config
 from dsim.spec import Var
-from tests.conftest import wait_for
+from tests.conftest import peer as peer_settings, wait_for
 
 rx = codec.native
 pytestmark = pytest.mark.skipif(rx is None, reason="dsim._wire is not built (no C compiler at install, or DSIM_PURE_PYTHON)")
@@ -904,3 +905,30 @@ def test_frame_packs_every_msgpack_form_as_msgpack_does(values):
     for inc in INT_EDGES:
         got = rx.frame("p" * (len(values) % 40), inc, inc, inc, 0, state, stream)
         assert got == codec.encode_frame("p" * (len(values) % 40), inc, inc, inc, 0, list(state.values()) + stream)
+
+
+def test_a_zenoh_thread_keeps_its_python_state_once_kept(router):
+    """zenoh-python makes a Python thread state for each callback on its own threads and frees it after; once
+    keep_thread_state ran on such a thread (the C receiver runs it), its later callbacks share one state: a
+    threading.local set in one is there in the next (without the keep, every callback would see a new one)."""
+    local, seen, kept = threading.local(), [], []
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        kept.append((threading.get_native_id(), codec.native.keep_thread_state()))
+        local.n = getattr(local, "n", 0) + 1
+        seen.append(local.n)
+
+    zs, zp = zenoh.open(zenoh_config(peer_settings(router))), zenoh.open(zenoh_config(peer_settings(router)))
+    try:
+        zs.declare_subscriber("keep/x", zenoh.handlers.Callback(on_sample, indirect=False))
+        pub = zp.declare_publisher("keep/x")
+        wait_for(lambda: pub.put(b"x") or bool(seen), what="the subscriber's first sample")
+        for _ in range(20):
+            pub.put(b"x")
+        wait_for(lambda: len(seen) >= 21, what="21 samples")
+    finally:
+        zp.close()
+        zs.close()
+    threads = {tid for tid, _ in kept}
+    assert all(sum(k for t, k in kept if t == tid) <= 1 for tid in threads)  # kept once per thread at most
+    assert max(seen) >= 2  # a later callback found the local an earlier one set on its thread
