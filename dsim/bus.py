@@ -81,8 +81,17 @@ class Peer:
     retries: int = 0  # meta queries in a row that nobody answered
 
 
+# zenoh's acceptor and network runtimes handed over to its receiving one. By default each runtime has its own
+# threads, and a link's socket is registered with the runtime that opened or accepted it: every frame read
+# then wakes a thread of acc or net, which wakes an rx thread to read it. Handed over, the rx thread that
+# polls the socket reads it (README "zenoh's threads": 15-30 us of CPU less a received frame at 1 kHz).
+ZENOH_RUNTIME = "(acc: (handover: rx), net: (handover: rx))"
+
+
 def zenoh_config(settings: dict[str, Any]) -> zenoh.Config:
-    """A zenoh.Config from dsim's settings: mode, connect, listen, multicast, extra (json5 paths)."""
+    """A zenoh.Config from dsim's settings: mode, connect, listen, multicast, extra (json5 paths). Before the
+    process's first session, also zenoh's runtimes (ZENOH_RUNTIME, unless the environment sets its own)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(settings.get("mode", "peer")))
     if settings.get("connect"):

@@ -244,3 +244,32 @@ def test_a_polling_observer_samples_snapshots_instead_of_frames(make_bus):
     w.end_step()
     wait_for(lambda: light.read("w.x").value == 2.0, 5, what="a later poll")
     assert light.read("w.s").seq == 50 and light.rx.frames == 0  # sampled, never subscribed to the frames
+
+
+THREADS_OF_A_SESSION = """
+import os, sys
+from dsim.bus import zenoh_config
+import zenoh
+z = zenoh.open(zenoh_config({"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [sys.argv[1]]}))
+names = {open(f"/proc/self/task/{t}/comm").read().strip().rstrip("0123456789") for t in os.listdir("/proc/self/task")}
+print(os.environ["ZENOH_RUNTIME"], sorted(names), sep="|")
+z.close()
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread names from /proc")
+@pytest.mark.parametrize("preset", [None, "(rx: (worker_threads: 1))"])
+def test_dsims_sessions_hand_zenohs_acceptor_and_network_runtimes_to_its_receiving_one(router, preset):
+    """Without ZENOH_RUNTIME in the environment, dsim's first session hands zenoh's acc and net runtimes over to
+    rx (no thread of theirs runs); a ZENOH_RUNTIME of the user's is left as it is."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | ({"ZENOH_RUNTIME": preset} if preset else {})
+    out = subprocess.run([sys.executable, "-c", THREADS_OF_A_SESSION, router], capture_output=True, text=True,
+                         timeout=30, env=env, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    runtime, names = out.stdout.strip().split("|")
+    assert "rx-" in names and "tx-" in names
+    if preset is None:
+        assert runtime == "(acc: (handover: rx), net: (handover: rx))"
+        assert "acc-" not in names and "net-" not in names
+    else:
+        assert runtime == preset and "net-" in names
