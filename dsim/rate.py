@@ -5,7 +5,8 @@ from __future__ import annotations
 import ctypes
 import os
 import sys
-import time
+from array import array
+from time import perf_counter, sleep
 
 import numpy as np
 
@@ -50,19 +51,22 @@ class RateLoop:
             raise ValueError(f"rate must be > 0 Hz, got {rate_hz!r}")
         self.period = 1.0 / rate_hz
         self.spin_s = float(spin_s)
-        self.t0 = time.perf_counter()
+        self.t0 = perf_counter()
         self.k = 0
         self.ticks = 0
         self.overruns = 0
         self.skipped = 0
-        self.lateness = np.zeros(window)  # seconds past each deadline, ring buffer
-        self.tick_times = np.zeros(window)
+        # ring buffers as array('d'), not numpy: a numpy item store is a dtype dispatch, and at 1 kHz on cold
+        # caches the loop's own bookkeeping is a tenth of an idle loop's CPU
+        self.window = window
+        self.lateness = array("d", bytes(8 * window))  # seconds past each deadline
+        self.tick_times = array("d", bytes(8 * window))
 
     def wait(self) -> float:
         """Sleep to the next deadline; returns the deadline (perf_counter seconds)."""
         self.k += 1
         deadline = self.t0 + self.k * self.period
-        now = time.perf_counter()
+        now = perf_counter()
         if now > deadline + self.period:  # a whole period late: skip the missed ticks, stay on the grid
             missed = int((now - deadline) / self.period)
             self.k += missed
@@ -71,27 +75,27 @@ class RateLoop:
             deadline = self.t0 + self.k * self.period
         remaining = deadline - now
         if remaining > self.spin_s:
-            time.sleep(remaining - self.spin_s)
+            sleep(remaining - self.spin_s)
         if self.spin_s:
-            while time.perf_counter() < deadline:
+            while perf_counter() < deadline:
                 pass
-        woke = time.perf_counter()
-        i = self.ticks % len(self.lateness)
-        self.lateness[i] = max(0.0, woke - deadline)
+        woke = perf_counter()
+        i = self.ticks % self.window
+        self.lateness[i] = woke - deadline if woke > deadline else 0.0
         self.tick_times[i] = woke
         self.ticks += 1
         return deadline
 
     def step_done(self) -> None:
         """Call at the end of a step: a step that ran past the next deadline is an overrun."""
-        if time.perf_counter() > self.t0 + (self.k + 1) * self.period:
+        if perf_counter() > self.t0 + (self.k + 1) * self.period:
             self.overruns += 1
 
     def stats(self) -> dict[str, float]:
-        n = min(self.ticks, len(self.lateness))
+        n = min(self.ticks, self.window)
         if n < 2:
             return {"rate_hz": 0.0, "late_p50_us": 0.0, "late_p99_us": 0.0}
-        times = self.tick_times[:n]
+        times = np.frombuffer(self.tick_times, count=n)
         span = times.max() - times.min()
-        p50, p99 = p50_p99(self.lateness[:n])
+        p50, p99 = p50_p99(np.frombuffer(self.lateness, count=n))
         return {"rate_hz": (n - 1) / span if span > 0 else 0.0, "late_p50_us": p50 * 1e6, "late_p99_us": p99 * 1e6}

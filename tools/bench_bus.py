@@ -176,7 +176,7 @@ def interleaved_loop(rate: float, slot_s: float, steps: dict[str, Callable[[], A
             if i >= len(order):
                 return slots
             slot, late, start = i, [], end
-        late.append(loop.lateness[(loop.ticks - 1) % len(loop.lateness)])
+        late.append(loop.lateness[(loop.ticks - 1) % loop.window])
         steps[order[i]]()
         loop.step_done()
 
