@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,14 +29,9 @@ sys.path.insert(0, str(ROOT))
 
 from dsim.cli import CliError, connect, health  # noqa: E402
 from dsim.config import load  # noqa: E402
+from tools.bench_bus import free_port  # noqa: E402
 
 CLK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def stat_fields(pid: int) -> list[str] | None:

@@ -25,6 +25,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import zenoh  # noqa: E402
+
+from dsim import codec  # noqa: E402
+from dsim.bus import ZENOH_RUNTIME, zenoh_config  # noqa: E402
+from dsim.rate import RateLoop  # noqa: E402
+from tools.bench_bus import free_port  # noqa: E402
+
 DEFAULT_RUNTIMES = "(rx: (worker_threads: 2))"  # zenoh's own default, spelt out: an unset one dsim would set
 VARIANTS = {"neither": (False, False), "kept": (True, False), "handover": (False, True), "both": (True, True)}
 WAIT_S = 20.0
@@ -46,11 +53,6 @@ def thread_cpu_ns() -> dict[str, int]:
 
 def subscriber(a: argparse.Namespace) -> int:
     """Count samples on zenoh's thread; once --warmup arrived, measure --seconds; print the figures."""
-    import zenoh
-
-    from dsim import codec
-    from dsim.bus import zenoh_config
-
     if a.keep and (codec.native is None or not hasattr(codec.native, "keep_thread_state")):
         raise SystemExit("zenoh_threads: --keep needs dsim._wire built")
     count = [0]
@@ -89,11 +91,6 @@ def subscriber(a: argparse.Namespace) -> int:
 
 def publisher(a: argparse.Namespace) -> int:
     """Put --size bytes at --rate until stdin closes."""
-    import zenoh
-
-    from dsim.bus import zenoh_config
-    from dsim.rate import RateLoop
-
     z = zenoh.open(zenoh_config({"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [a.router]}))
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
@@ -111,8 +108,6 @@ def publisher(a: argparse.Namespace) -> int:
 
 def one(a: argparse.Namespace, variant: str, k: int) -> dict:
     """One variant in fresh subscriber and publisher processes."""
-    from dsim.bus import ZENOH_RUNTIME
-
     keep, handover = VARIANTS[variant]
     env = {**os.environ, "ZENOH_RUNTIME": ZENOH_RUNTIME if handover else DEFAULT_RUNTIMES}
     common = ["--router", a.router, "--key", f"zt/{os.getpid()}/{k}", "--size", str(a.size), "--rate", str(a.rate),
@@ -156,15 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if a.rounds < 1 or a.seconds <= 0 or a.rate <= 0 or a.size < 1 or a.warmup < 1:
         ap.error("--rounds, --size and --warmup must be >= 1, --seconds and --rate > 0")
-    import socket
-
-    import zenoh
-
-    from dsim.bus import zenoh_config
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        a.router = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    a.router = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(zenoh_config({"mode": "router", "listen": [a.router]}))
     runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     try:
