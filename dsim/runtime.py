@@ -73,6 +73,20 @@ def health_var(process: str) -> Var:
     return Var(f"{process}.health", "str", description="JSON: achieved rate, overruns, step time, rx, last error")
 
 
+def tune_timing() -> None:
+    """Before a process opens its bus: 1 ns timer slack, and a 1 ms GIL switch interval (a receiving zenoh
+    thread waits at most ~1 ms for the GIL)."""
+    lower_timer_slack()
+    sys.setswitchinterval(0.001)
+
+
+def freeze_setup() -> None:
+    """After a process's setup: what imports and setup made lives as long as the process, so collect once and
+    freeze the rest: no later collection walks it again."""
+    gc.collect()
+    gc.freeze()
+
+
 class Process:
     """A dsim process: declare `rate`, `outputs`, `inputs`, `params`, `drivers`; override setup/step/teardown.
 
@@ -325,8 +339,7 @@ class Process:
 
     def serve(self) -> int:
         """Run the whole life of the process; returns the exit code."""
-        lower_timer_slack()
-        sys.setswitchinterval(0.001)  # a receiving zenoh thread waits at most ~1 ms for the GIL
+        tune_timing()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self._stop.set())
         self.bus.open()
@@ -340,8 +353,7 @@ class Process:
         code = 0
         try:
             self.setup()
-            gc.collect()
-            gc.freeze()  # what imports and setup made lives as long as the process: no collection walks it again
+            freeze_setup()
             self._gc = GcPauses()  # from here on: the pauses the running loop sees
             self.state = "running"
             self._write_health()  # at once: `dsim ls`, the monitor and the launcher's restarts see it up

@@ -16,7 +16,6 @@ Workers are subprocesses of this script (hidden --worker role); they meet the pa
 from __future__ import annotations
 
 import argparse
-import gc
 import importlib.metadata
 import itertools
 import json
@@ -40,8 +39,8 @@ import zenoh
 
 from dsim import codec
 from dsim.bus import Bus, Peer, RxStats, zenoh_config
-from dsim.rate import RateLoop, lower_timer_slack
-from dsim.runtime import Process
+from dsim.rate import RateLoop
+from dsim.runtime import Process, freeze_setup, tune_timing
 from dsim.spec import Var
 
 READY_TIMEOUT = 30.0  # s for a worker to see its peer and get the start signal
@@ -72,19 +71,6 @@ def zenoh_extra(a: argparse.Namespace) -> dict[str, Any]:
     if not isinstance(extra, dict):
         raise SystemExit(f"--zenoh-extra {a.zenoh_extra!r}: expected a JSON object of zenoh config paths to values")
     return extra
-
-
-def tune() -> None:
-    """What dsim.runtime.Process.serve() does before opening its bus: 1 ns timer slack, 1 ms GIL switch interval."""
-    lower_timer_slack()
-    sys.setswitchinterval(0.001)
-
-
-def settle() -> None:
-    """What Process.serve() does after its setup: collect, then freeze what is left, so that no later collection
-    walks it again."""
-    gc.collect()
-    gc.freeze()
 
 
 def sleep_until(t_wall: float) -> None:
@@ -386,12 +372,12 @@ RING_MODES = ("zenoh", "dsim")
 def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
     """Meet the ring on dsim and on plain zenoh (one zenoh session), then from the common start (worker I offset
     by I/(N·rate)) tick --seconds of each, the two taking turns in RING_ROUNDS mirrored rounds; drain, report both."""
-    tune()
+    tune_timing()
     d = RingDsim(a)
     d.open()
     z = RingZenoh(a, d.bus.z)
     z.open()
-    settle()
+    freeze_setup()
     try:
         def both() -> bool:
             seen = d.tick()
@@ -459,11 +445,11 @@ def sync50_writer(a: argparse.Namespace, sync: Sync) -> int:
     would send, encoded and put with plain zenoh), --seconds/2 each, taken in turn in SYNC50_ROUNDS rounds so that
     the machine's drift over the phase weighs on all three alike."""
     bus = Bus(a.session, "s50w", zenoh_settings=peer_settings(a), outputs=[Var(n) for n in SYNC50_NAMES])
-    tune()
+    tune_timing()
     bus.open()
     zpub = bus.z.declare_publisher(f"bench/{a.session}/s50z", priority=zenoh.Priority.DATA_HIGH,
                                    congestion_control=zenoh.CongestionControl.DROP)
-    settle()
+    freeze_setup()
     try:
         steps = sync50_steps(bus, zpub.put, bus.end_step)
         sleep_until(start_after(sync, steps["write_many"]))
@@ -479,12 +465,12 @@ def sync50_reader(a: argparse.Namespace, sync: Sync) -> int:
     """Subscribed to s50w.*, doing nothing else: records when each frame became readable."""
     bus = RecordingBus(a.session, "s50r", zenoh_settings=peer_settings(a), inputs=["s50w.*"],
                        source="s50w", state="s50w.x00")
-    tune()
+    tune_timing()
     bus.open()
     # the baseline window's frames must go somewhere, as dsim's do: zenoh sends only to matching subscribers
     plain = bus.z.declare_subscriber(f"bench/{a.session}/s50z",
                                      zenoh.handlers.Callback(lambda s: s.payload.to_bytes(), indirect=False))
-    settle()
+    freeze_setup()
     try:
         t0 = start_after(sync, lambda: bus.rx.frames > 0)
         sleep_until(t0)

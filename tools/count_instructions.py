@@ -16,7 +16,6 @@ Needs valgrind (e.g. `apt install valgrind`)."""
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import re
@@ -98,6 +97,7 @@ def ring_tick(end_step: Callable[[Any], None]) -> tuple[Callable[[], None], Call
 def child(step: str, ticks: int) -> None:
     """Run one step's ticks (under callgrind): bench_bus's own sync50 steps, or a ring tick."""
     from dsim.bus import Bus
+    from dsim.runtime import freeze_setup
     from dsim.spec import Var
     from tools.bench_bus import SYNC50_NAMES, sync50_steps
 
@@ -112,8 +112,7 @@ def child(step: str, ticks: int) -> None:
         bus = Bus("count", "s50w", outputs=[Var(n) for n in SYNC50_NAMES])
         bus._pub = Pub()
         tick = sync50_steps(bus, bus._pub.put, lambda: end_step(bus))[step]
-    gc.collect()
-    gc.freeze()  # as Process.serve does after setup: no collection walks the imports' objects again
+    freeze_setup()  # as Process.serve does after setup: no collection walks the imports' objects again
     for _ in range(WARM_UP + ticks):
         tick()
     if taken is not None and taken() != WARM_UP + ticks:  # each tick's sample, or the count is of something else
