@@ -692,6 +692,7 @@ typedef struct {
     PyObject *value; /* new reference: the table's value */
     PyObject *wired; /* new reference (or NULL): a stream's entry value; a state's row is its frame entry */
     PyObject *old;   /* new reference (or NULL): the table's row before */
+    struct Compiled *slot; /* the output's kept plan (plan_of), or NULL for one compiled for this write only */
     int64_t seq;
     int stream;
 } Write;
@@ -919,6 +920,13 @@ typedef struct {
     PyObject *slots, *held;                  /* compiled plans (plan_of): a bytearray of Compiled, their objects */
     size_t mask, kept;                       /* slots - 1 (a power of two less one), slots taken */
     PyObject *pending, *stream_list, *blobs; /* the next frame's entries */
+    /* the next frame's state entries of kept outputs, in the order first written: their slots, each with its row
+     * (queue_state). While any is queued `pending` is empty, and whatever reads or fills `pending` merges them
+     * into it first (merge_queued), so each output has one entry. end_step moves them to `sending` (under the
+     * send lock) and sends them from there */
+    struct Compiled **queued;
+    Py_ssize_t n_queued, n_sending;
+    PyObject **sending; /* n_sending (name, row) pairs, names borrowed from their slots */
     int64_t incarnation;                     /* inc's value */
     PyObject *lock, *send_lock, *notify_all; /* the bus's Locks, and its condition's notify_all */
     PyObject *python;                        /* Bus._write_python: for any write C leaves to it */
@@ -932,10 +940,12 @@ typedef struct {
 } Writer;
 
 /* an output's plan compiled: its rules and kind read once, not at every write */
-typedef struct {
+typedef struct Compiled {
     PyObject *name, *plan; /* borrowed: the writer's `held` list holds them */
     Rules rules;
     int stream;
+    PyObject *row;  /* a kept state output's row queued for the next frame (a new reference), or NULL */
+    Py_ssize_t at;  /* its place in the writer's `queued`, plus one; 0 when not queued */
 } Compiled;
 
 /* the compiled plan of the output `name`, or NULL (not an output, or Python's to judge). An open-addressed table
@@ -944,7 +954,7 @@ typedef struct {
  * plan's parsing. A slot keeps its name (in `held`), so no other object can take that address while it is
  * there; only exact strs are kept, whose hash and equality cannot change, and slots are never reused: a table
  * half full compiles other names into `once`, for one write */
-static const Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
+static Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     Compiled *slots = (Compiled *)PyByteArray_AS_STRING(w->slots), *c = NULL;
     int keep = PyUnicode_CheckExact(name);
     if (keep) {
@@ -976,7 +986,41 @@ static const Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     c->rules = rules_of(plan);
     c->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
     c->name = c == once ? NULL : name;
+    c->row = NULL;
+    c->at = 0;
     return c;
+}
+
+/* the queued state entries into `pending`, in order, their slots emptied: before anything reads or fills it.
+ * 0, or -1 on an exception, with the entries it did not merge still queued */
+static int merge_queued(Writer *w) {
+    Py_ssize_t k = 0, n = w->n_queued;
+    for (; k < n; k++) {
+        Compiled *c = w->queued[k];
+        if (PyDict_SetItem(w->pending, c->name, c->row) < 0) break;
+        Py_CLEAR(c->row);
+        c->at = 0;
+    }
+    w->n_queued = n - k;
+    for (Py_ssize_t i = 0; i < n - k; i++) {
+        w->queued[i] = w->queued[k + i];
+        w->queued[i]->at = i + 1;
+    }
+    return k < n ? -1 : 0;
+}
+
+/* a state output's row into the next frame: queued in its slot, without a dict store (~150 instructions a
+ * write, and end_step's new dict and walk of it), when `pending` is empty; else into `pending` */
+static int queue_state(Writer *w, Compiled *c, PyObject *name, PyObject *row) {
+    if (c == NULL || PyDict_GET_SIZE(w->pending) > 0) return merge_queued(w) < 0 ? -1 : PyDict_SetItem(w->pending, name, row);
+    if (c->at) {
+        Py_SETREF(c->row, Py_NewRef(row));
+    } else {
+        c->row = Py_NewRef(row);
+        w->queued[w->n_queued++] = c;
+        c->at = w->n_queued;
+    }
+    return 0;
 }
 
 /* Bus.write_many's checks and Bus._commit in one, for n (name, value) pairs under the bus's lock: every value
@@ -998,7 +1042,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
     for (; got < n; got++) {
         Write *e = &wr[got];
         Compiled once;
-        const Compiled *c = plan_of(w, names[got], &once);
+        Compiled *c = plan_of(w, names[got], &once);
         PyObject *last = c == NULL ? NULL : PyDict_GetItemWithError(w->table, names[got]);
         if (c == NULL || PyErr_Occurred()) {
             PyErr_Clear();
@@ -1010,6 +1054,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         if (last != NULL && (row_seq(last, w->inc, w->incarnation, &e->seq) != 1 || e->seq == INT64_MAX)) goto done;
         e->seq++;
         int ok;
+        e->slot = c == &once ? NULL : c;
         e->stream = c->stream;
         e->wired = NULL;
         if (c->rules.vtype <= A_B1) {
@@ -1049,7 +1094,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         } else if (!bad) {
             /* the row itself, not an entry: frame() reads its seq, time and value (an array's wire form is the
              * bytes under it), and a write saves a tuple and its release */
-            bad = PyDict_SetItem(w->pending, name, r);
+            bad = queue_state(w, e->slot, name, r);
         }
         if (bad) {
             Py_XDECREF(seq);
@@ -1163,7 +1208,37 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused); /* after frame() 
         Py_TYPE(o)->tp_free((PyObject *)o);                                                                 \
     }
 
-GC_HOOKS(writer, Writer, WRITER_REFS)
+/* the writer's: its object fields and the rows it has queued or is sending, and its arrays of them */
+static int writer_traverse(Writer *o, visitproc visit, void *arg) {
+    for (Py_ssize_t k = 0; k < o->n_queued; k++) Py_VISIT(o->queued[k]->row);
+    for (Py_ssize_t k = 0; k < o->n_sending; k++) Py_VISIT(o->sending[2 * k + 1]);
+    WRITER_REFS(VISITED)
+    return 0;
+}
+
+static void drop_sending(Writer *w) {
+    for (Py_ssize_t k = 0; k < w->n_sending; k++) Py_CLEAR(w->sending[2 * k + 1]);
+    w->n_sending = 0;
+}
+
+static int writer_clear(Writer *o) {
+    for (Py_ssize_t k = 0; k < o->n_queued; k++) { /* before the slots they are in */
+        Py_CLEAR(o->queued[k]->row);
+        o->queued[k]->at = 0;
+    }
+    o->n_queued = 0;
+    drop_sending(o);
+    WRITER_REFS(CLEARED)
+    return 0;
+}
+
+static void writer_dealloc(Writer *o) {
+    PyObject_GC_UnTrack(o);
+    writer_clear(o);
+    PyMem_Free(o->queued);
+    PyMem_Free(o->sending);
+    Py_TYPE(o)->tp_free((PyObject *)o);
+}
 
 static PyMethodDef writer_methods[] = {
     {"write", (PyCFunction)(void (*)(void))writer_write, METH_FASTCALL | METH_KEYWORDS, "write(name, value, t_ns=None) -> seq"},
@@ -1197,7 +1272,15 @@ static Field f_pub = {offsetof(Writer, pub), NULL, 1};
 
 static PyObject *field_get(Writer *w, Field *f) { return Py_NewRef(*(PyObject **)((char *)w + f->offset)); }
 
+/* `pending` for Python: with the queued entries merged into it first; set, the queued entries go into the dict
+ * it replaces (whoever swaps it out sends them) */
+static PyObject *pending_get(Writer *w, void *unused) {
+    (void)unused;
+    return merge_queued(w) < 0 ? NULL : Py_NewRef(w->pending);
+}
+
 static int field_set(Writer *w, PyObject *v, Field *f) {
+    if (f == &f_pending && merge_queued(w) < 0) return -1;
     if (v == NULL || (f->type != NULL && !(f->none && v == Py_None) && !Py_IS_TYPE(v, f->type))) {
         PyErr_Format(PyExc_TypeError, "a Writer's field must be %s%s, not %.50s", f->type ? f->type->tp_name : "an object",
                      f->none ? " or None" : "", v == NULL ? "deleted" : Py_TYPE(v)->tp_name);
@@ -1209,7 +1292,7 @@ static int field_set(Writer *w, PyObject *v, Field *f) {
 
 #define FIELD(name, doc) {#name, (getter)field_get, (setter)field_set, doc, &f_##name}
 static PyGetSetDef writer_getset[] = {
-    FIELD(pending, "the next frame's state entries: name -> entry, or the table row a C write filed"),
+    {"pending", (getter)pending_get, (setter)field_set, "the next frame's state entries: name -> entry, or the table row a C write filed", &f_pending},
     FIELD(stream_list, "the next frame's stream entries"),
     FIELD(blobs, "the next blob frame's entries"),
     FIELD(flush_at, "when the flusher sends a deferred frame (time.monotonic()), or None"),
@@ -1266,6 +1349,9 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     w->budget_t = 0.0;
     w->frame_seq = w->tx_frames = 0;
     w->waiting = 0;
+    w->queued = NULL;
+    w->sending = NULL;
+    w->n_queued = w->n_sending = 0;
     PyObject_GC_Track(w);
     PyObject *objs[] = {plans, table, histories, lock, send_lock, Py_None, Py_None};
     PyObject **fields[] = {&w->plans, &w->table, &w->histories, &w->lock, &w->send_lock, &w->pub, &w->flush_at};
@@ -1291,6 +1377,11 @@ static PyObject *writer(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     memset(PyByteArray_AS_STRING(w->slots), 0, n * sizeof(Compiled));
+    if ((w->queued = PyMem_Calloc(n, sizeof(Compiled *))) == NULL
+        || (w->sending = PyMem_Calloc(2 * n, sizeof(PyObject *))) == NULL) {
+        Py_DECREF(w);
+        return PyErr_NoMemory();
+    }
     for (size_t i = 0; i < 2 * n; i++) PyList_SET_ITEM(w->held, (Py_ssize_t)i, Py_NewRef(Py_None));
     if (!int_of(w->inc, &w->incarnation) || !PyUnicode_CheckExact(w->process)) {
         PyErr_SetString(PyExc_TypeError, "writer(): the bus's incarnation must be an int of int64, its process a str");
@@ -1616,16 +1707,21 @@ static int put_pending(Wr *w, PyObject *name, PyObject *e) {
     return 1;
 }
 
-static int put_frame(Wr *w, PyObject *head[5], PyObject *state, PyObject *stream) {
+/* a frame of the state entries in `state` (a dict, or NULL) and in the n (name, row) pairs of `rows`, then the
+ * stream's */
+static int put_frame(Wr *w, PyObject *head[5], PyObject *state, PyObject *const *rows, Py_ssize_t n,
+                     PyObject *stream) {
     put_array(w, 7);
     put_int(w, 1); /* codec.VERSION */
     for (int i = 0; i < 5; i++)
         if (!put_value(w, head[i])) return 0;
-    put_array(w, PyDict_GET_SIZE(state) + PyList_GET_SIZE(stream));
+    put_array(w, (state != NULL ? PyDict_GET_SIZE(state) : 0) + n + PyList_GET_SIZE(stream));
     Py_ssize_t pos = 0;
     PyObject *key, *e;
-    while (PyDict_Next(state, &pos, &key, &e))
+    while (state != NULL && PyDict_Next(state, &pos, &key, &e))
         if (!put_pending(w, key, e)) return 0;
+    for (Py_ssize_t k = 0; k < n; k++)
+        if (!put_pending(w, rows[2 * k], rows[2 * k + 1])) return 0;
     for (Py_ssize_t k = 0; k < PyList_GET_SIZE(stream); k++)
         if (!put_entry(w, PyList_GET_ITEM(stream, k))) return 0;
     return 1;
@@ -1640,10 +1736,18 @@ static PyObject *frame(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     Wr w;
     wr_init(&w);
     PyObject *out;
-    if (!put_frame(&w, head, state, stream)) out = Py_NewRef(Py_None);
+    if (!put_frame(&w, head, state, NULL, 0, stream)) out = Py_NewRef(Py_None);
     else out = w.failed ? PyErr_NoMemory() : PyBytes_FromStringAndSize((const char *)w.buf, w.n);
     wr_free(&w);
     return out;
+}
+
+/* a new dict of the entries of `state` (or none) and of the n (name, row) pairs of `rows`: Bus._frame's */
+static PyObject *state_dict(PyObject *state, PyObject *const *rows, Py_ssize_t n) {
+    PyObject *d = state != NULL ? PyDict_Copy(state) : PyDict_New();
+    for (Py_ssize_t k = 0; d != NULL && k < n; k++)
+        if (PyDict_SetItem(d, rows[2 * k], rows[2 * k + 1]) < 0) Py_CLEAR(d);
+    return d;
 }
 
 /* Bus._tokens */
@@ -1658,7 +1762,8 @@ static double writer_tokens(Writer *w, double now) {
 static PyObject *writer_end_step(Writer *w, PyObject *unused) {
     (void)unused;
     int blobs = PyDict_GET_SIZE(w->blobs) > 0;
-    if (!blobs && PyDict_GET_SIZE(w->pending) == 0 && PyList_GET_SIZE(w->stream_list) == 0) Py_RETURN_NONE;
+    if (!blobs && PyDict_GET_SIZE(w->pending) == 0 && w->n_queued == 0 && PyList_GET_SIZE(w->stream_list) == 0)
+        Py_RETURN_NONE;
     double now = (double)mono_ns() * 1e-9; /* time.monotonic() */
     int took = blobs || w->pub == Py_None || writer_tokens(w, now) < 1.0 ? 0 : lock_take((Lock *)w->send_lock, 0);
     if (took <= 0) return took < 0 ? NULL : PyObject_CallNoArgs(w->python_end_step);
@@ -1666,24 +1771,37 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
         lock_give((Lock *)w->send_lock);
         return NULL;
     }
-    PyObject *state = w->pending, *stream = w->stream_list; /* stay ours when swapped out */
-    int empty = PyDict_GET_SIZE(state) == 0 && PyList_GET_SIZE(stream) == 0;
+    PyObject *state = NULL, *stream = w->stream_list; /* stay ours when swapped out */
+    Py_ssize_t n_state = PyDict_GET_SIZE(w->pending);
+    int empty = n_state == 0 && w->n_queued == 0 && PyList_GET_SIZE(stream) == 0;
     PyObject *fresh = NULL, *fresh_list = NULL;
     if (!empty && PyDict_GET_SIZE(w->blobs) == 0) {
+        fresh_list = PyList_New(0);
         /* as many entries as this frame's: one frame after another has the same outputs, and a dict grown from
-         * empty resizes four times on the way to 50 */
-        fresh = _PyDict_NewPresized(PyDict_GET_SIZE(state));
-        fresh_list = fresh == NULL ? NULL : PyList_New(0);
+         * empty resizes four times on the way to 50. An empty one stays: no one else iterates it */
+        if (fresh_list != NULL && n_state > 0 && (fresh = _PyDict_NewPresized(n_state)) == NULL) Py_CLEAR(fresh_list);
     }
     if (fresh_list == NULL) { /* nothing left to send, a blob came meanwhile, or no memory */
-        Py_XDECREF(fresh);
         lock_give((Lock *)w->lock);
         lock_give((Lock *)w->send_lock);
         if (PyErr_Occurred()) return NULL;
         if (empty) Py_RETURN_NONE;
         return PyObject_CallNoArgs(w->python_end_step);
     }
-    w->pending = fresh;
+    if (fresh != NULL) {
+        state = w->pending;
+        w->pending = fresh;
+    }
+    /* the queued entries are the send lock's holder's from here: the next writes queue their slots anew */
+    for (Py_ssize_t k = 0; k < w->n_queued; k++) {
+        Compiled *c = w->queued[k];
+        w->sending[2 * k] = c->name;
+        w->sending[2 * k + 1] = c->row;
+        c->row = NULL;
+        c->at = 0;
+    }
+    w->n_sending = w->n_queued;
+    w->n_queued = 0;
     w->stream_list = fresh_list;
     Py_SETREF(w->flush_at, Py_NewRef(Py_None));
     w->budget = writer_tokens(w, now) - 1.0;
@@ -1699,14 +1817,18 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
         PyObject *head[5] = {w->process, w->inc, seq, t, zero};
         Wr wr;
         wr_init(&wr);
-        if (put_frame(&wr, head, state, stream))
+        if (put_frame(&wr, head, state, w->sending, w->n_sending, stream)) {
             frame = wr.failed ? PyErr_NoMemory() : PyBytes_FromStringAndSize((const char *)wr.buf, wr.n);
-        else /* a value msgpack-python packs */
-            frame = PyObject_CallFunctionObjArgs(w->python_frame, seq, t, state, stream, NULL);
+        } else { /* a value msgpack-python packs */
+            PyObject *all = state_dict(state, w->sending, w->n_sending);
+            frame = all == NULL ? NULL : PyObject_CallFunctionObjArgs(w->python_frame, seq, t, all, stream, NULL);
+            Py_XDECREF(all);
+        }
         wr_free(&wr);
     }
     if (frame != NULL) ok = PyObject_CallMethodOneArg(pub, s_put, frame);
     if (ok != NULL) w->tx_frames++;
+    drop_sending(w);
     lock_give((Lock *)w->send_lock);
     Py_XDECREF(ok);
     Py_XDECREF(frame);
@@ -1714,7 +1836,7 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
     Py_XDECREF(zero);
     Py_XDECREF(t);
     Py_XDECREF(seq);
-    Py_DECREF(state);
+    Py_XDECREF(state);
     Py_DECREF(stream);
     if (ok == NULL) return NULL;
     Py_RETURN_NONE;

@@ -550,6 +550,71 @@ def test_any_writes_leave_both_paths_with_the_same_table_and_frame(writes, data)
         write_each_both(bc, bp, values)
 
 
+class Name(str):
+    """A name the C writer keeps no slot for (not an exact str): its writes go into the pending dict."""
+
+
+step_ops = st.one_of(
+    st.tuples(st.just("write"), st.sampled_from(sorted(OUT))), st.tuples(st.just("odd_name"), st.sampled_from(sorted(OUT))),
+    st.tuples(st.just("write_many"), st.lists(st.sampled_from(sorted(OUT)), min_size=1, max_size=4, unique=True)),
+    st.tuples(st.just("confirm"), st.lists(st.sampled_from([n for n, s in OUT.items() if s.kind == "state"]),
+                                           max_size=3)),
+    st.tuples(st.just("peek")), st.tuples(st.just("end_step")))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(step_ops, min_size=1, max_size=12), st.data())
+def test_any_writes_peeks_and_end_steps_send_the_frames_python_sends(ops, data):
+    """The C writer queues a state write in its output's slot while no entry is in the pending dict, merges them
+    into it before anything reads or fills it, and end_step sends them from the queue: any mix of the two sends
+    the frames, and leaves the table, the Python path does."""
+    bc, bp = writers()
+    for b in (bc, bp):
+        b._pub, b._blob_pub = Pub(), Pub()
+    t = 100
+    for op, *args in ops:
+        t += 1
+        for b in (bc, bp):
+            b._budget, b._budget_t = 2.0, -1e9  # each end_step may send: no deferral to compare
+        if op in ("write", "odd_name", "write_many"):
+            names = args[0] if op == "write_many" else [Name(args[0]) if op == "odd_name" else args[0]]
+            values = {n: data.draw(scalar_values(OUT[n])) for n in names}
+            got = []
+            for b in (bp, bc):  # as write_both and write_each_both, without their look at the pending entries
+                try:
+                    got.append(b.write_many(values, t) if op == "write_many" else b.write(names[0], values[names[0]], t))
+                except Exception as exc:  # noqa: BLE001 - the same refusal on both paths
+                    got.append((type(exc), str(exc)))
+            assert got[0] == got[1]
+        elif op == "confirm":
+            for b in (bc, bp):
+                b.confirm(args[0])
+        elif op == "peek":
+            assert same_writer(bc, bp)
+        else:
+            bc.end_step()
+            bp.end_step()
+    for b in (bc, bp):
+        b._budget, b._budget_t = 2.0, -1e9
+        b.end_step()
+    assert frames_of(bc._pub) == frames_of(bp._pub) and frames_of(bc._blob_pub) == frames_of(bp._blob_pub)
+    assert same_rows(bc._table, bp._table) and not bc._pending_state and not bp._pending_state
+
+
+def test_queued_writes_go_out_in_the_order_first_written_with_their_last_values():
+    b = writer()
+    b._pub = Pub()
+    b.write("me.x", 0.5, 1)
+    b.write_many({"me.k": 3, "me.x": 0.25}, 2)
+    b.write("me.a", np.arange(12.0), 3)
+    b.end_step()  # nothing read the pending dict: every entry went from the writer's queue
+    b.write("me.k", 4, 4)
+    b.end_step()
+    assert frames_of(b._pub) == [(1, [("me.x", 2, 2, 0.25), ("me.k", 1, 2, 3), ("me.a", 1, 3, list(np.arange(12.0)))]),
+                                 (2, [("me.k", 2, 4, 4)])]
+    assert not b._pending_state
+
+
 def test_a_row_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     bc, _ = writers()
     bc.write("me.x", 0.5, t_ns=1)
