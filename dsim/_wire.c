@@ -362,11 +362,11 @@ SMALL PyObject *row_alone(PyObject *old, Py_ssize_t refs) {
 SMALL int int_reuse(PyObject *o, int64_t v) {
 #if PY_VERSION_HEX < 0x030C0000
     if (v <= 256 || Py_REFCNT(o) != 1 || !PyLong_CheckExact(o)) return 0;
-    digit d[(64 + PyLong_SHIFT - 1) / PyLong_SHIFT];
     Py_ssize_t nd = 0;
-    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) d[nd++] = (digit)(u & PyLong_MASK);
+    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) nd++;
     if (Py_SIZE(o) != nd) return 0;
-    memcpy(((PyLongObject *)o)->ob_digit, d, (size_t)nd * sizeof(digit));
+    digit *d = ((PyLongObject *)o)->ob_digit; /* in place, not by a memcpy of a length known only here */
+    for (uint64_t u = (uint64_t)v; u; u >>= PyLong_SHIFT) *d++ = (digit)(u & PyLong_MASK);
     return 1;
 #else
     (void)o;
