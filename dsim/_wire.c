@@ -1572,62 +1572,90 @@ static void grow(Wr *w, Py_ssize_t n) {
     w->cap = cap;
 }
 
-/* inline, as the small puts below: a frame is a few puts of a few bytes for each entry, where calls cost more
- * than the copies (gcc left put_int and put_str out of line, 40 and 60 instructions a call) */
-SMALL void put(Wr *w, const void *p, Py_ssize_t n) {
-    if (n > w->cap - w->n) grow(w, n);
-    if (w->failed) return;
-    memcpy(w->buf + w->n, p, (size_t)n);
-    w->n += n;
+/* The msgpack heads at p, which has room for them (9 bytes; a str's or an array's 5), each returning the end of
+ * what it wrote; the puts below reserve that room and write there. Inline: a frame is a few heads of a few bytes
+ * for each entry, where calls and checks cost more than the bytes (gcc left put_int and put_str out of line, 40
+ * and 60 instructions a call) */
+SMALL unsigned char *be_to(unsigned char *p, unsigned char head, uint64_t v, int n) {
+    *p++ = head;
+    for (int i = 0; i < n; i++) *p++ = (unsigned char)(v >> (8 * (n - 1 - i)));
+    return p;
 }
 
-SMALL void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
-    unsigned char b[9];
-    b[0] = head;
-    for (int i = 0; i < n; i++) b[1 + i] = (unsigned char)(v >> (8 * (n - 1 - i)));
-    put(w, b, 1 + n);
-}
-
-SMALL void put_int(Wr *w, int64_t v) {
+SMALL unsigned char *int_to(unsigned char *p, int64_t v) {
     if (v >= 0) {
-        if (v <= 0x7f) { unsigned char c = (unsigned char)v; put(w, &c, 1); }
-        else if (v <= 0xff) put_be(w, 0xcc, v, 1);
-        else if (v <= 0xffff) put_be(w, 0xcd, v, 2);
-        else if (v <= 0xffffffffLL) put_be(w, 0xce, v, 4);
-        else put_be(w, 0xcf, v, 8);
-    } else {
-        if (v >= -32) { unsigned char c = (unsigned char)(int8_t)v; put(w, &c, 1); }
-        else if (v >= -128) put_be(w, 0xd0, (uint8_t)v, 1);
-        else if (v >= -32768) put_be(w, 0xd1, (uint16_t)v, 2);
-        else if (v >= -2147483648LL) put_be(w, 0xd2, (uint32_t)v, 4);
-        else put_be(w, 0xd3, (uint64_t)v, 8);
+        if (v <= 0x7f) { *p = (unsigned char)v; return p + 1; }
+        if (v <= 0xff) return be_to(p, 0xcc, v, 1);
+        if (v <= 0xffff) return be_to(p, 0xcd, v, 2);
+        if (v <= 0xffffffffLL) return be_to(p, 0xce, v, 4);
+        return be_to(p, 0xcf, v, 8);
+    }
+    if (v >= -32) { *p = (unsigned char)(int8_t)v; return p + 1; }
+    if (v >= -128) return be_to(p, 0xd0, (uint8_t)v, 1);
+    if (v >= -32768) return be_to(p, 0xd1, (uint16_t)v, 2);
+    if (v >= -2147483648LL) return be_to(p, 0xd2, (uint32_t)v, 4);
+    return be_to(p, 0xd3, (uint64_t)v, 8);
+}
+
+SMALL unsigned char *array_to(unsigned char *p, Py_ssize_t n) {
+    if (n < 16) { *p = (unsigned char)(0x90 | n); return p + 1; }
+    return n <= 0xffff ? be_to(p, 0xdc, n, 2) : be_to(p, 0xdd, n, 4);
+}
+
+SMALL unsigned char *str_to(unsigned char *p, const char *s, Py_ssize_t n) {
+    if (n < 32) *p++ = (unsigned char)(0xa0 | n);
+    else p = n <= 0xff ? be_to(p, 0xd9, n, 1) : n <= 0xffff ? be_to(p, 0xda, n, 2) : be_to(p, 0xdb, n, 4);
+    memcpy(p, s, (size_t)n);
+    return p + n;
+}
+
+/* where n more bytes go: the buffer's end, grown to hold them, or NULL once memory ran out (w->failed) */
+SMALL unsigned char *room(Wr *w, Py_ssize_t n) {
+    if (n > w->cap - w->n) grow(w, n);
+    return w->failed ? NULL : w->buf + w->n;
+}
+
+/* the buffer ends at `end`, which room() gave or a head written there returned */
+SMALL void upto(Wr *w, unsigned char *end) { w->n = end - w->buf; }
+
+SMALL void put(Wr *w, const void *s, Py_ssize_t n) {
+    unsigned char *p = room(w, n);
+    if (p != NULL) {
+        memcpy(p, s, (size_t)n);
+        upto(w, p + n);
     }
 }
 
+SMALL void put_be(Wr *w, unsigned char head, uint64_t v, int n) {
+    unsigned char *p = room(w, 9);
+    if (p != NULL) upto(w, be_to(p, head, v, n));
+}
+
+SMALL void put_int(Wr *w, int64_t v) {
+    unsigned char *p = room(w, 9);
+    if (p != NULL) upto(w, int_to(p, v));
+}
+
 SMALL void put_array(Wr *w, Py_ssize_t n) {
-    if (n < 16) { unsigned char c = (unsigned char)(0x90 | n); put(w, &c, 1); }
-    else if (n <= 0xffff) put_be(w, 0xdc, n, 2);
-    else put_be(w, 0xdd, n, 4);
+    unsigned char *p = room(w, 5);
+    if (p != NULL) upto(w, array_to(p, n));
 }
 
 SMALL void put_str(Wr *w, const char *s, Py_ssize_t n) {
-    if (n < 32) { unsigned char c = (unsigned char)(0xa0 | n); put(w, &c, 1); }
-    else if (n <= 0xff) put_be(w, 0xd9, n, 1);
-    else if (n <= 0xffff) put_be(w, 0xda, n, 2);
-    else put_be(w, 0xdb, n, 4);
-    put(w, s, n);
+    unsigned char *p = room(w, 5 + n);
+    if (p != NULL) upto(w, str_to(p, s, n));
 }
 
 /* msgpack ext `code` of n (< 2**32) bytes */
 SMALL void put_ext(Wr *w, int8_t code, const char *data, Py_ssize_t n) {
     static const unsigned char fixed[17] = {[1] = 0xd4, [2] = 0xd5, [4] = 0xd6, [8] = 0xd7, [16] = 0xd8};
-    if (n <= 16 && fixed[n]) put(w, &fixed[n], 1);
-    else if (n <= 0xff) put_be(w, 0xc7, n, 1);
-    else if (n <= 0xffff) put_be(w, 0xc8, n, 2);
-    else put_be(w, 0xc9, n, 4);
-    unsigned char cc = (unsigned char)code;
-    put(w, &cc, 1);
-    put(w, data, n);
+    unsigned char *p = room(w, 6 + n);
+    if (p == NULL) return;
+    if (n <= 16 && fixed[n]) *p++ = fixed[n];
+    else p = n <= 0xff ? be_to(p, 0xc7, n, 1) : n <= 0xffff ? be_to(p, 0xc8, n, 2) : be_to(p, 0xc9, n, 4);
+    *p++ = (unsigned char)code;
+    memcpy(p, data, (size_t)n);
+    upto(w, p + n);
 }
 
 /* one value of an entry; 0 for a type (or size) left to msgpack-python */
@@ -1676,11 +1704,17 @@ static int put_value(Wr *w, PyObject *v) {
 static int put_head(Wr *w, PyObject *name, PyObject *seq, PyObject *t) {
     int64_t s, ns;
     if (!PyUnicode_CheckExact(name) || !int_of(seq, &s) || !int_of(t, &ns)) return 0;
+    if (PyUnicode_IS_COMPACT_ASCII(name)) { /* most names: their UTF-8 is their data; all the head in one room */
+        Py_ssize_t n = PyUnicode_GET_LENGTH(name);
+        unsigned char *p = room(w, 1 + 5 + n + 9 + 9);
+        if (p != NULL) {
+            *p = 0x94; /* an array of 4 */
+            upto(w, int_to(int_to(str_to(p + 1, (const char *)PyUnicode_1BYTE_DATA(name), n), s), ns));
+        }
+        return 1;
+    }
     put_array(w, 4);
-    if (PyUnicode_IS_COMPACT_ASCII(name)) /* most names: their UTF-8 is their data */
-        put_str(w, (const char *)PyUnicode_1BYTE_DATA(name), PyUnicode_GET_LENGTH(name));
-    else if (!put_value(w, name))
-        return 0;
+    if (!put_value(w, name)) return 0;
     put_int(w, s);
     put_int(w, ns);
     return 1;

@@ -933,6 +933,16 @@ def test_frame_packs_the_bytes_msgpack_packs_or_leaves_the_frame_to_it(process, 
         assert got == want, "a frame of the types dsim sends must take the C path"
 
 
+@pytest.mark.parametrize("length", [0, 1, 31, 32, 255, 256, 65535, 65536])
+def test_frame_packs_each_size_of_name_and_int_head_as_msgpack_does(length):
+    """Every msgpack head the C heads write, at each edge of its sizes: an entry's name, seq and time."""
+    edges = [0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1,
+             -1, -32, -33, -128, -129, -2**15, -2**15 - 1, -2**31, -2**31 - 1, -2**63]
+    for name in ("n" * length, "é" * length):
+        entries = [(name, k, k, 0.5) for k in edges]
+        assert rx.frame("p", 1, 2, 3, 0, {}, entries) == codec.encode_frame("p", 1, 2, 3, 0, entries)
+
+
 def test_the_bus_sends_the_frame_msgpack_would_have():
     b = writer()
     sent = []
