@@ -992,7 +992,10 @@ static Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
 }
 
 /* the queued state entries into `pending`, in order, their slots emptied: before anything reads or fills it.
- * 0, or -1 on an exception, with the entries it did not merge still queued */
+ * 0, or -1 on an exception, with the entries it did not merge still queued. It runs no Python code (the dict
+ * is empty while anything is queued, the names are exact strs, a row holds plain values), so under the GIL it
+ * is whole for every other thread even where the bus's lock is not held: Bus.end_step reads `pending` without
+ * it, and the lock's holders (confirm, _send) read it with it, so this cannot take it */
 static int merge_queued(Writer *w) {
     Py_ssize_t k = 0, n = w->n_queued;
     for (; k < n; k++) {

@@ -800,6 +800,38 @@ def test_a_c_write_waits_for_the_bus_lock():
     assert done.is_set() and b._table["me.x"][0] == 0.5
 
 
+def test_writes_on_two_threads_while_a_third_sends_and_merges_lose_and_repeat_nothing():
+    """Two threads write while the main one sends frames and reads the pending dict (a merge of the queue, as
+    the Python paths make): each output's seqs go out in order, none twice, the last one its last write's."""
+    b = writer(period=1e-6)  # the budget refills at once: every end_step sends
+    b._pub = Pub()
+    n = 3000
+
+    def writes(name: str) -> None:
+        for k in range(n):
+            b.write(name, float(k))
+
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the GIL changes hands between most writes
+    try:
+        threads = [threading.Thread(target=writes, args=(name,)) for name in ("me.x", "me.z")]
+        for t in threads:
+            t.start()
+        k = 0
+        while any(t.is_alive() for t in threads):  # mostly merges: writes then find entries in the dict
+            b.end_step() if k % 4 == 3 else len(b._pending_state)
+            k += 1
+        for t in threads:
+            t.join(timeout=30)
+    finally:
+        sys.setswitchinterval(before)
+    b.flush(force=True)
+    for name in ("me.x", "me.z"):
+        seqs = [e[1] for f in b._pub.frames for e in f.entries if e[0] == name]
+        assert seqs == sorted(set(seqs)) and seqs[-1] == n
+    assert len(b._pub.frames) > 2 and all(len({e[0] for e in f.entries}) == len(f.entries) for f in b._pub.frames)
+
+
 def test_writes_after_a_frame_went_out_go_into_the_next():
     b = writer()
     sent = []
