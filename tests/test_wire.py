@@ -597,8 +597,25 @@ def test_any_writes_peeks_and_end_steps_send_the_frames_python_sends(ops, data):
     for b in (bc, bp):
         b._budget, b._budget_t = 2.0, -1e9
         b.end_step()
-    assert frames_of(bc._pub) == frames_of(bp._pub) and frames_of(bc._blob_pub) == frames_of(bp._blob_pub)
+    assert same_frames(frames_of(bc._pub), frames_of(bp._pub))
+    assert same_frames(frames_of(bc._blob_pub), frames_of(bp._blob_pub))
     assert same_rows(bc._table, bp._table) and not bc._pending_state and not bp._pending_state
+
+
+def same_frames(x: list, y: list) -> bool:
+    """frames_of two publishers equal, a NaN equal to a NaN."""
+    def same(a, b) -> bool:
+        if type(a) is not type(b):
+            return False
+        if isinstance(a, (float, list)):
+            try:
+                return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+            except TypeError:  # not floats: no NaN to allow for
+                return a == b
+        return a == b
+    return len(x) == len(y) and all(fx[0] == fy[0] and len(fx[1]) == len(fy[1])
+                                    and all(ex[:3] == ey[:3] and same(ex[3], ey[3]) for ex, ey in zip(fx[1], fy[1]))
+                                    for fx, fy in zip(x, y))
 
 
 def test_queued_writes_go_out_in_the_order_first_written_with_their_last_values():
