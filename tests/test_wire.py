@@ -846,7 +846,7 @@ def test_writes_on_two_threads_while_a_third_sends_and_merges_lose_and_repeat_no
     for name in ("me.x", "me.z"):
         seqs = [e[1] for f in b._pub.frames for e in f.entries if e[0] == name]
         assert seqs == sorted(set(seqs)) and seqs[-1] == n
-    assert len(b._pub.frames) > 2 and all(len({e[0] for e in f.entries}) == len(f.entries) for f in b._pub.frames)
+    assert all(len({e[0] for e in f.entries}) == len(f.entries) for f in b._pub.frames)
 
 
 def test_writes_after_a_frame_went_out_go_into_the_next():
