@@ -1015,7 +1015,8 @@ static int merge_queued(Writer *w) {
 /* a state output's row into the next frame: queued in its slot, without a dict store (~150 instructions a
  * write, and end_step's new dict and walk of it), when `pending` is empty; else into `pending` */
 static int queue_state(Writer *w, Compiled *c, PyObject *name, PyObject *row) {
-    if (c == NULL || PyDict_GET_SIZE(w->pending) > 0) return merge_queued(w) < 0 ? -1 : PyDict_SetItem(w->pending, name, row);
+    if (c == NULL || PyDict_GET_SIZE(w->pending) > 0)
+        return merge_queued(w) < 0 ? -1 : PyDict_SetItem(w->pending, name, row);
     if (c->at) {
         Py_SETREF(c->row, Py_NewRef(row));
     } else {
@@ -1295,7 +1296,8 @@ static int field_set(Writer *w, PyObject *v, Field *f) {
 
 #define FIELD(name, doc) {#name, (getter)field_get, (setter)field_set, doc, &f_##name}
 static PyGetSetDef writer_getset[] = {
-    {"pending", (getter)pending_get, (setter)field_set, "the next frame's state entries: name -> entry, or the table row a C write filed", &f_pending},
+    {"pending", (getter)pending_get, (setter)field_set,
+     "the next frame's state entries: name -> entry, or the table row a C write filed", &f_pending},
     FIELD(stream_list, "the next frame's stream entries"),
     FIELD(blobs, "the next blob frame's entries"),
     FIELD(flush_at, "when the flusher sends a deferred frame (time.monotonic()), or None"),

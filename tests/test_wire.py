@@ -566,8 +566,9 @@ step_ops = st.one_of(
 @given(st.lists(step_ops, min_size=1, max_size=12), st.data())
 def test_any_writes_peeks_and_end_steps_send_the_frames_python_sends(ops, data):
     """The C writer queues a state write in its output's slot while no entry is in the pending dict, merges them
-    into it before anything reads or fills it, and end_step sends them from the queue: any mix of the two sends
-    the frames, and leaves the table, the Python path does."""
+    into it before anything reads or fills it, and end_step sends them from the queue: any mix of writes, looks
+    at the pending entries, confirms and end_steps sends the frames, and leaves the table, that the Python path
+    does."""
     bc, bp = writers()
     for b in (bc, bp):
         b._pub, b._blob_pub = Pub(), Pub()
