@@ -944,8 +944,8 @@ typedef struct Compiled {
     PyObject *name, *plan; /* borrowed: the writer's `held` list holds them */
     Rules rules;
     int stream;
-    PyObject *row;  /* a kept state output's row queued for the next frame (a new reference), or NULL */
-    Py_ssize_t at;  /* its place in the writer's `queued`, plus one; 0 when not queued */
+    PyObject *row; /* a kept state output's row queued for the next frame (a new reference; then the slot is in
+                    * the writer's `queued`), or NULL */
 } Compiled;
 
 /* the compiled plan of the output `name`, or NULL (not an output, or Python's to judge). An open-addressed table
@@ -987,7 +987,6 @@ static Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     c->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
     c->name = c == once ? NULL : name;
     c->row = NULL;
-    c->at = 0;
     return c;
 }
 
@@ -1002,13 +1001,9 @@ static int merge_queued(Writer *w) {
         Compiled *c = w->queued[k];
         if (PyDict_SetItem(w->pending, c->name, c->row) < 0) break;
         Py_CLEAR(c->row);
-        c->at = 0;
     }
     w->n_queued = n - k;
-    for (Py_ssize_t i = 0; i < n - k; i++) {
-        w->queued[i] = w->queued[k + i];
-        w->queued[i]->at = i + 1;
-    }
+    memmove(w->queued, w->queued + k, (size_t)(n - k) * sizeof(Compiled *));
     return k < n ? -1 : 0;
 }
 
@@ -1017,13 +1012,8 @@ static int merge_queued(Writer *w) {
 static int queue_state(Writer *w, Compiled *c, PyObject *name, PyObject *row) {
     if (c == NULL || PyDict_GET_SIZE(w->pending) > 0)
         return merge_queued(w) < 0 ? -1 : PyDict_SetItem(w->pending, name, row);
-    if (c->at) {
-        Py_SETREF(c->row, Py_NewRef(row));
-    } else {
-        c->row = Py_NewRef(row);
-        w->queued[w->n_queued++] = c;
-        c->at = w->n_queued;
-    }
+    if (c->row == NULL) w->queued[w->n_queued++] = c;
+    Py_XSETREF(c->row, Py_NewRef(row));
     return 0;
 }
 
@@ -1226,10 +1216,7 @@ static void drop_sending(Writer *w) {
 }
 
 static int writer_clear(Writer *o) {
-    for (Py_ssize_t k = 0; k < o->n_queued; k++) { /* before the slots they are in */
-        Py_CLEAR(o->queued[k]->row);
-        o->queued[k]->at = 0;
-    }
+    for (Py_ssize_t k = 0; k < o->n_queued; k++) Py_CLEAR(o->queued[k]->row); /* before the slots they are in */
     o->n_queued = 0;
     drop_sending(o);
     WRITER_REFS(CLEARED)
@@ -1837,7 +1824,6 @@ static PyObject *writer_end_step(Writer *w, PyObject *unused) {
         w->sending[2 * k] = c->name;
         w->sending[2 * k + 1] = c->row;
         c->row = NULL;
-        c->at = 0;
     }
     w->n_sending = w->n_queued;
     w->n_queued = 0;
