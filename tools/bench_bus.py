@@ -411,6 +411,9 @@ def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
 
 
 SYNC50_NAMES = tuple(f"s50w.x{k:02d}" for k in range(50))
+# each value's offset from the tick's base, as a float: a float + int add converts the int first (~170
+# instructions a value against ~20, README "The bench's own loop"), work of no process's sync
+SYNC50_OFFSETS = tuple(float(k) for k in range(50))
 
 
 def sync50_steps(bus: Bus, put: Callable[[bytes], Any], end_step: Callable[[], None]) -> dict[str, Callable[[], Any]]:
@@ -421,19 +424,19 @@ def sync50_steps(bus: Bus, put: Callable[[bytes], Any], end_step: Callable[[], N
 
     def each() -> None:
         v = float(next(counter))
-        for j, n in enumerate(SYNC50_NAMES):
-            bus.write(n, v + j)
+        for n, o in zip(SYNC50_NAMES, SYNC50_OFFSETS):
+            bus.write(n, v + o)
         end_step()
 
     def many() -> bool:
         v = float(next(counter))
-        bus.write_many({n: v + j for j, n in enumerate(SYNC50_NAMES)})
+        bus.write_many({n: v + o for n, o in zip(SYNC50_NAMES, SYNC50_OFFSETS)})
         end_step()
         return True
 
     def plain() -> None:
         v, k = float(next(counter)), next(counter)
-        values = {n: v + j for j, n in enumerate(SYNC50_NAMES)}
+        values = {n: v + o for n, o in zip(SYNC50_NAMES, SYNC50_OFFSETS)}
         t = time.time_ns()
         put(codec.encode_frame("s50w", bus.incarnation, k, t, 0, [(n, k, t, x) for n, x in values.items()]))
 
