@@ -946,6 +946,8 @@ typedef struct Compiled {
     int stream;
     PyObject *row; /* a kept state output's row queued for the next frame (a new reference; then the slot is in
                     * the writer's `queued`), or NULL */
+    PyObject *last;    /* borrowed: the table's row of this output (NULL: none) when the table's version was */
+    uint64_t at;       /* this, 0 when unknown; see last_row */
 } Compiled;
 
 /* the compiled plan of the output `name`, or NULL (not an output, or Python's to judge). An open-addressed table
@@ -987,7 +989,29 @@ static Compiled *plan_of(Writer *w, PyObject *name, Compiled *once) {
     c->stream = PyObject_IsTrue(PyTuple_GET_ITEM(plan, 7)) == 1;
     c->name = c == once ? NULL : name;
     c->row = NULL;
+    c->at = 0;
     return c;
+}
+
+/* the table's row of a kept output, or NULL (none, or an exception set), found without the dict's lookup
+ * (~120 instructions) while the table is as it was when the slot last looked: a dict's version changes with
+ * every store into it and is never that of another state of any dict, and a row leaves the table only by a
+ * store, so a row seen at this version is still there. Writes change their rows in place when only the table
+ * holds them, so in a loop whose rows nobody else holds the version stays, and so does every slot's row */
+static PyObject *last_row(Writer *w, Compiled *c, PyObject *name) {
+#if PY_VERSION_HEX < 0x030C0000 /* ma_version_tag is deprecated from 3.12 */
+    uint64_t now = ((PyDictObject *)w->table)->ma_version_tag;
+    if (c->name != NULL && c->at == now) return c->last;
+    PyObject *row = PyDict_GetItemWithError(w->table, name);
+    if (c->name != NULL && !PyErr_Occurred()) {
+        c->last = row;
+        c->at = now;
+    }
+    return row;
+#else
+    (void)c;
+    return PyDict_GetItemWithError(w->table, name);
+#endif
 }
 
 /* the queued state entries into `pending`, in order, their slots emptied: before anything reads or fills it.
@@ -1037,7 +1061,7 @@ static int commit_pairs(Writer *w, PyObject *const *names, PyObject *const *valu
         Write *e = &wr[got];
         Compiled once;
         Compiled *c = plan_of(w, names[got], &once);
-        PyObject *last = c == NULL ? NULL : PyDict_GetItemWithError(w->table, names[got]);
+        PyObject *last = c == NULL ? NULL : last_row(w, c, names[got]);
         if (c == NULL || PyErr_Occurred()) {
             PyErr_Clear();
             goto done;

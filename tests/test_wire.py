@@ -654,6 +654,24 @@ def test_a_row_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     assert bc.read("me.x").value == 0.125 and bc._pending_state["me.x"] is row
 
 
+def test_a_c_write_follows_the_row_whatever_stored_it():
+    """The C writer remembers each output's row while the table is unchanged: a row stored by anything else (the
+    Python path, a confirm, a store into the table itself) is the one the next C write follows."""
+    bc, bp = writers()
+    stores = [lambda b: b.write("me.x", 2),  # an int for a float64: the Python path's
+              lambda b: b.confirm(["me.x"]),
+              lambda b: b._table.__setitem__("me.x", b._table["me.x"][:2] + (b._table["me.x"][2] + 5,)
+                                             + b._table["me.x"][3:]),
+              lambda b: b.write(Name("me.x"), 0.75, 9)]  # a name with no slot: C, by the dict
+    for k, store in enumerate(stores):
+        for b in (bc, bp):
+            b.write("me.x", k / 8, 10 + k)
+            b.write("me.k", k, 10 + k)  # another output's row in place meanwhile
+            store(b)
+        write_each_both(bc, bp, {"me.x": k / 4, "me.k": k + 1}, t_ns=20 + k)
+    assert bc.read("me.x").seq == bp.read("me.x").seq == 15 and same_rows(bc._table, bp._table)
+
+
 def test_an_int_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
     bc, _ = writers()
     bc._pub = type("Pub", (), {"put": lambda self, payload: None})()
