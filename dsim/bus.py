@@ -84,7 +84,7 @@ class Peer:
 # zenoh's acceptor and network runtimes handed over to its receiving one. By default each runtime has its own
 # threads, and a link's socket is registered with the runtime that opened or accepted it: every frame read
 # then wakes a thread of acc or net, which wakes an rx thread to read it. Handed over, the rx thread that
-# polls the socket reads it (README "zenoh's threads": 15-30 us of CPU less a received frame at 1 kHz).
+# polls the socket reads it (docs/performance.md, "zenoh's threads": 15-30 us of CPU less a received frame at 1 kHz).
 ZENOH_RUNTIME = "(acc: (handover: rx), net: (handover: rx))"
 
 

@@ -412,7 +412,7 @@ def ring_worker(a: argparse.Namespace, sync: Sync) -> int:
 
 SYNC50_NAMES = tuple(f"s50w.x{k:02d}" for k in range(50))
 # each value's offset from the tick's base, as a float: a float + int add converts the int first (~170
-# instructions a value against ~20, README "The bench's own loop"), work of no process's sync
+# instructions a value against ~20: docs/performance.md, "The bench's own loop"), work of no process's sync
 SYNC50_OFFSETS = tuple(float(k) for k in range(50))
 
 
@@ -657,7 +657,7 @@ def machine() -> dict[str, Any]:
             "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "platform": platform.platform(),
             "python": platform.python_version(),
             "dsim_hot_paths": "C (dsim/_wire.c)" if codec.native is not None else "Python (DSIM_PURE_PYTHON or not built)",
-            "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),  # zenoh's threads, if set (README: for both phases)
+            "zenoh_runtime": os.environ.get("ZENOH_RUNTIME"),  # zenoh's threads, if set (docs/performance.md)
             **{pkg: importlib.metadata.version(pkg) for pkg in ("eclipse-zenoh", "numpy", "msgpack")}}
 
 
