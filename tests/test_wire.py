@@ -706,10 +706,6 @@ def test_an_int_someone_holds_is_never_changed_and_one_nobody_holds_is_reused():
 
 def test_writes_by_any_objects_of_a_name_store_what_python_stores():
     bc, bp = writers()
-
-    class Name(str):
-        pass
-
     # 200 str objects of one name, more than the writer's compiled plans keep, and str subclasses of two names
     copies = ["".join(["me.", "x"]) for _ in range(200)] + [Name("me.x"), Name("me.k"), Name("me.s")]
     for k, name in enumerate(copies * 2):
