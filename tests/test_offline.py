@@ -59,6 +59,18 @@ def test_the_per_sample_trainer_is_replay_training():
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+def test_the_online_trainer_learns_every_sample():
+    """On the rig every sample costs tunnel time: the trainer's model learns all of them by default."""
+    x, y = synthetic(30)
+    trainer = Trainer(DOMAIN, SIZES, seed=5)
+    steps = [s for s in (trainer.add(xi, yi) for xi, yi in zip(x, y)) if s is not None]
+    assert all(s["train"] == s["samples"] and s["validation"] == 0 and s["rmse_val"] is None for s in steps)
+    assert steps[-1]["samples"] == 30
+    held_out = Trainer(DOMAIN, SIZES, seed=5, validation_fraction=0.25)
+    last = [held_out.add(xi, yi) for xi, yi in zip(x, y)][-1]
+    assert last["train"] < 30 and last["validation"] > 0
+
+
 def test_trainer_refuses_a_fold_that_leaves_nothing_to_train():
     with pytest.raises(ValueError, match="validation_fraction"):
         Trainer(DOMAIN, SIZES, validation_fraction=1.0)

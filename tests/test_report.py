@@ -13,7 +13,8 @@ from processes.balance.frame import to_balance
 from processes.optimiser.cost import J
 from processes.optimiser.domain import Domain
 from processes.optimiser.reduction import AREA_M2, JigPolar, coefficients, dynamic_pressure
-from processes.optimiser.report import PAPER_TABLE3, best_index, load_run, replay, write_report
+from processes.optimiser.offline import replay_training
+from processes.optimiser.report import PAPER_TABLE3, best_index, held_out_model, load_run, replay, write_report
 from processes.optimiser.search import search
 from processes.optimiser.wander import wander
 from processes.trainer.buffer import ReplayBuffer
@@ -187,10 +188,16 @@ def test_table3_is_consistent_with_the_polar_and_the_model(report, template):
         assert r["paper"]["reduction_pct"] == PAPER_TABLE3[CLt][3]
 
 
-def test_table2_is_the_model_on_the_replayed_validation_fold(report, template):
+def test_table2_is_a_replayed_model_on_its_held_out_fold(report, template):
     d, summary = report
-    stream, model, domain = template[1]["stream"], template[1]["model"], template[1]["domain"]
+    stream, final, domain = template[1]["stream"], template[1]["model"], template[1]["domain"]
     rep = replay(load_run(d))
+    model = held_out_model(final, rep, domain)
+    # the replay's model is of the final one's kind and learnt the training fold only
+    replayed, buffer_, _ = replay_training((rep.x, rep.y), domain, final.sizes, 0, 0.25, trend=False, width=1.0)
+    assert np.array_equal(buffer_.split(0.25)[1], rep.val)
+    assert model.sizes == final.sizes and model.trend is None
+    assert model.predict(domain.normalise(rep.x)) == pytest.approx(replayed.predict(domain.normalise(rep.x)))
     # the stream as the optimiser process sends it: the sweep (inside the domain) at the misalignment
     # phase, then every wandering and optimisation sample
     assert rep.x == pytest.approx(stream[:, :6]) and rep.y == pytest.approx(stream[:, 6:])

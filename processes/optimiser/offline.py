@@ -2,8 +2,9 @@
 
 Measured samples are fed to the onboard model one at a time, as the experiment's trainer does: each
 enters the replay buffer, and from `min_samples` on the model is trained for one iteration (25 epochs,
-mini-batch 32) on the buffer's training fold, the other fold (a fixed 25% of the samples, see
-buffer.py) giving the validation RMSE after that iteration. `Trainer` is that per-sample step, for the
+mini-batch 32) on the buffer's training fold. On the rig every sample costs tunnel time, so the trainer
+learns all of them (validation_fraction 0); the paper's offline replay (§VI-D) holds a fixed 25 % out
+(`replay_training`, buffer.py) for the validation RMSE of Table II. `Trainer` is that per-sample step, for the
 trainer process as much as for `replay_training`; `predict_optima` then runs the optimiser's search
 on the trained model for each target CL. Pure numpy: no bus.
 """
@@ -23,6 +24,7 @@ from .search import Predict, search
 MIN_SAMPLES = 10  # the first training waits for this many samples
 WIDTH = 4.0  # the networks' initial radii, in neuron spacings (rbf.py: trend)
 CAPACITY = 1000  # replay buffer size: more than an experiment measures (the paper never filled it)
+HOLD_OUT = 0.25  # the offline replay's validation fold (paper §VI-D); the online trainer holds none out
 PAPER_MODEL = {"trend": False, "width": 1.0}  # Trainer options for the paper's networks alone (rbf.py: trend)
 
 
@@ -35,7 +37,7 @@ class Trainer:
     """The trainer's step per measured sample: buffer it, then (from `min_samples` on) train one iteration."""
 
     def __init__(self, domain: Domain, sizes: Sequence[int] = (500, 940), seed: int = 0,
-                 validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
+                 validation_fraction: float = 0.0, min_samples: int = MIN_SAMPLES,
                  capacity: int = CAPACITY, trend: bool = True, width: float = WIDTH) -> None:
         if not 0.0 <= validation_fraction < 1.0:
             raise ValueError(f"validation_fraction {validation_fraction} must be in [0, 1): something must train")
@@ -66,7 +68,7 @@ class Trainer:
 
 
 def replay_training(samples: tuple[np.ndarray, np.ndarray], domain: Domain, sizes: Sequence[int] = (500, 940),
-                    seed: int = 0, validation_fraction: float = 0.25, min_samples: int = MIN_SAMPLES,
+                    seed: int = 0, validation_fraction: float = HOLD_OUT, min_samples: int = MIN_SAMPLES,
                     trend: bool = True, width: float = WIDTH) -> tuple[OnboardModel, ReplayBuffer, list[dict]]:
     """Feed samples (x physical (n, dim), y (n, 2)) one by one through a `Trainer`, in order.
 

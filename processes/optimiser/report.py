@@ -11,12 +11,13 @@ Choices:
 - The best measured sample of a CLt is the one of lowest eq. 3 cost J(CL, CD, CLt), the criterion the
   optimiser minimises: it weighs L/D against the miss of the target as the paper's choice of its
   iteration 12 (CL 0.642 at CLt 0.65, §VI-C) does.
-- Table II is the final model on the validation fold, rebuilt by `replay`: the training stream (the
-  process sends each wandering and optimisation sample when measured, and the sweep's points inside the
-  domain, reduced with eps, when the misalignment phase runs) replayed into a `ReplayBuffer`, whose fold
-  keys depend on the arrival order only. With capacity = the stream's length nothing is replaced, so a
-  trainer whose buffer filled up and replaced samples had a different fold. Non-finite samples are left
-  out (the buffer refuses them). NRMSE = RMSE / (max − min of the validation targets) (§VI-D).
+- Table II is the paper's offline replay (§VI-D): the training stream (the process sends each wandering
+  and optimisation sample when measured, and the sweep's points inside the domain, reduced with eps,
+  when the misalignment phase runs) replayed through a `Trainer` of the final model's kind (its sizes,
+  with or without the trend) that holds 25 % out, and that model on the held-out fold. The online
+  trainer learnt every sample, so the final model itself has no validation fold. The fold keys depend
+  on the arrival order only (`replay`). Non-finite samples are left out (the buffer refuses them).
+  NRMSE = RMSE / (max − min of the validation targets) (§VI-D).
 - Table III searches the final model (`search`) at each CLt and compares with the jig polar at CLt.
 """
 
@@ -41,7 +42,7 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
-from .offline import physical_predict
+from .offline import PAPER_MODEL, WIDTH, physical_predict, replay_training
 from .reduction import JigPolar, ZeroDrift, drag_reduction
 from .search import search
 
@@ -350,10 +351,19 @@ def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
     return out
 
 
-def _table2(model: OnboardModel, rep: Replay, domain: Domain) -> dict | None:
-    """Paper Table II on the validation fold: RMSE and NRMSE (%) of CL, CD and L/D = CL/CD."""
+def held_out_model(final: OnboardModel, rep: Replay, domain: Domain, seed: int = 0) -> OnboardModel:
+    """The offline replay of §VI-D: a model of the final one's kind trained, sample by sample, on rep's
+    training fold only (the same fold: the buffer's keys depend on the arrival order only)."""
+    kind = {"width": WIDTH} if final.trend is not None else PAPER_MODEL
+    model, _, _ = replay_training((rep.x, rep.y), domain, final.sizes, seed, VALIDATION_FRACTION, **kind)
+    return model
+
+
+def _table2(final: OnboardModel, rep: Replay, domain: Domain) -> dict | None:
+    """Paper Table II on the held-out fold (`held_out_model`): RMSE and NRMSE (%) of CL, CD and L/D = CL/CD."""
     if rep.val.size < 2:
         return None
+    model = held_out_model(final, rep, domain)
     y = rep.y[rep.val]
     p = model.predict(domain.normalise(rep.x[rep.val]))
     pt = model.predict(domain.normalise(rep.x[rep.train])) if rep.train.size else np.full((0, 2), np.nan)
@@ -739,8 +749,9 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
     elif t2 is None:
         md.append("Table II: not available (fewer than 2 samples in the validation fold).")
     else:
-        md += [(f"Table II: the final model on the validation fold ({t2['n_val']} samples; {t2['n_train']} in the "
-                "training fold), rebuilt by replaying the training stream into the replay buffer. "
+        md += [(f"Table II: the paper's offline replay (§VI-D): the training stream replayed into a model of the "
+                f"final one's kind that holds {t2['n_val']} samples out ({t2['n_train']} in its training fold), on "
+                "those samples. The online model learnt every sample. "
                 "NRMSE = RMSE / (max − min of the validation targets)."), "",
                "| output | RMSE [-] | NRMSE [%] | RMSE, training fold [-] | paper RMSE | paper NRMSE [%] |",
                "|---|---|---|---|---|---|"]

@@ -1,8 +1,9 @@
 """The trainer process (paper §III-D, Algorithm 1 "retrain"): every `opt.sample` trains the onboard model.
 
 Each sample enters the replay buffer; from `min_samples` on, the two RBF networks train one iteration
-(25 epochs of Adagrad, mini-batch 32) on the buffer's training fold (a fixed 25 % is kept for
-validation). The model goes out as a versioned blob `trainer.model` (blob.py: the model, the samples it
+(25 epochs of Adagrad, mini-batch 32) on every sample it has: on the rig each sample costs tunnel
+time, so none is held out (validation_fraction 0; the report's Table II holds 25 % out in an offline
+replay, as the paper's §VI-D). The model goes out as a versioned blob `trainer.model` (blob.py: the model, the samples it
 has learnt and the domain it normalises over).
 
 Each sample carries its id (the optimiser's record number): an id learnt already is skipped, so a sample
@@ -36,7 +37,7 @@ class Trainer(Process):
     inputs = ("opt.sample", "opt.run_dir")
     params = {
         "sizes": [500, 940],  # neurons of the CL and CD networks (paper §VI-B)
-        "validation_fraction": 0.25,
+        "validation_fraction": 0.0,  # > 0 holds that share out of the model the optimiser searches
         "min_samples": 10,  # the first training waits for this many samples
         "capacity": 1000,  # replay buffer size (coverage replacement beyond it)
         "seed": 0,
