@@ -1,27 +1,24 @@
 #!/usr/bin/env python3
-"""Algorithm 1 off-line against the plant: how close the online optimisation gets, setting by setting.
+"""A test matrix's protocol off-line against the plant: how close each optimisation method gets.
 
-    python tools/bench_loop.py [--json] [--seeds 1 2 3] [--wandering 150] [--iterations 15] [--average-s 8]
-                               [--offline 0.35 0.5 0.65 0.8]
+    python tools/bench_loop.py [--json] [--matrix matrices/quick.yaml] [--methods gp rbf paper gpbo]
+                               [--seeds 1 2 3] [--preset physical] [--offline 0.35 0.5 0.65 0.8]
 
-No rig and no bus: the noiseless plant (processes/windtunnel/plant.py, `physical` preset, V 15 m/s, rho
-1.225) plus Gaussian scatter of the balance average stands for the measurement: by default the scatter
-of an --average-s average of the rig's balance (processes/balance/noise.py: sigma_CL 0.006, sigma_CD
-0.0012 at 8 s, the full protocol's; 0.004 and 0.0008 at the paper's 40 s), or --noise-cl/--noise-cd,
-drawn in the balance's normal and axial axes and turned into the wind's by alpha as the rig's reduction
-turns its forces (--wind-axes-noise: added to CL and CD as they are). Per seed: a jig sweep of --jig points
-over the domain's alpha, --wandering pseudo-random samples (wander.py), each trained on as the trainer
-does (offline.Trainer: by default the polynomial trend plus the networks on its residual, rbf.py;
---paper-model: the networks alone; --wander-alpha: the design's alpha bounds); then --iterations optimisation samples at --clt, each the search's optimum on
-the newest model (search.py defaults), measured and trained on. Reported per seed: the true drag
-reduction of the best measured sample (report.best_index, with the final model) and of the last one, as a share of the
-plant's true optimum reduction at --clt, and the model's error at its own optimum (predicted over true
-CD, negative: optimistic). "best" is rated by the final model, as the report does; "best_by_readings" by
-the sample's own readings. With --offline CLT..., the final model then predicts the optimum at each
-CLT as tools/predict_offline.py does (the same Trainer on the same samples in the same order: the same
-model), and the true CD of each predicted shape trimmed to its CLT is compared with the plant's optimum
-(`offline`: % above it, per CLT; the issue's target is 1 %). It separates the algorithm from the rig:
-what it shows, the experiment cannot beat. One JSON object; progress on stderr.
+No rig and no bus. The plant (processes/windtunnel/plant.py, V 15 m/s, rho 1.225) is measured through
+the matrix's protocol (its baseline sweep, wandering and optimisation phases, their settle and average
+times, its wind-off zeros) in time, sample after sample: the balance's noise (processes/balance/noise.py
+with the rig's default balance: white, vibration, the slow wander with tau 8 s, the zero's drift) runs
+at 1 kHz through the whole run, each sample is the mean of its averaging window (after --move-s for the
+table and the shape, and the phase's settle_s), and the zeros are subtracted as the optimiser does
+(reduction.ZeroDrift). --noise-cl/--noise-cd draw independent Gaussian scatter per sample instead.
+
+Every method (processes/optimiser/methods.py, and "gpbo": a plain GP Bayesian optimisation on
+scikit-learn, the peer) runs on the same seeds with the same noise: one seed, one noise record in
+time, one wandering design. Reported per method and seed: the true drag reduction of the recommended
+shape (the method's `recommend` on its final model), of the measured optimisation sample the method's
+final model rates best, and of the last, each as a share of the plant's true optimum reduction at the
+CLt, with the true |CL − CLt|; with --offline, the recommended shape at each CLT trimmed to it, % above
+the plant's optimum CD (Table III). One JSON object; progress on stderr.
 """
 
 from __future__ import annotations
@@ -34,6 +31,7 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -43,18 +41,12 @@ sys.path.insert(0, str(ROOT))
 
 from processes.balance import PROCESS as Balance  # noqa: E402
 from processes.balance.frame import to_wind  # noqa: E402
-from processes.balance.noise import average_std  # noqa: E402
+from processes.balance.noise import BalanceNoise  # noqa: E402
+from processes.optimiser.cost import J  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
-from processes.optimiser.offline import (  # noqa: E402
-    PAPER_MODEL,
-    WIDTH,
-    Trainer,
-    physical_predict,
-    predict_optima,
-)
-from processes.optimiser.reduction import AREA_M2  # noqa: E402
-from processes.optimiser.report import best_index  # noqa: E402
-from processes.optimiser.search import search  # noqa: E402
+from processes.optimiser.matrix import Matrix, load_matrix  # noqa: E402
+from processes.optimiser.methods import METHODS, make  # noqa: E402
+from processes.optimiser.reduction import AREA_M2, ZeroDrift  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
@@ -62,24 +54,51 @@ from processes.windtunnel.plant import Plant, TrimError  # noqa: E402
 from tools.predict_offline import against_truth  # noqa: E402
 
 V, RHO = 15.0, 1.225
+QS = 0.5 * RHO * V**2 * AREA_M2
+MOVE_S = 1.3  # s a sample spends moving the table and the shape before its settle_s (./run main: ~3.1 s a sample)
+ZERO_RAMP_S = 4.0  # s the wind takes to stop, and again to come back, around a wind-off zero
+PEER = "gpbo"
 
 
 def say(msg: str) -> None:
     print(f"[bench_loop] {msg}", file=sys.stderr, flush=True)
 
 
+class Balance1kHz:
+    """The rig's balance noise in time: `window(gap_s, T)` lets gap_s pass, then returns the mean force noise
+    [Fx, Fy] (N) of a T-second window and its middle time; `zero` the same with the wind off."""
+
+    def __init__(self, seed: int) -> None:
+        p = Balance.params
+        self.fs, self.q_ref = float(p["fs_hz"]), float(p["q_ref_pa"])
+        self.noise = BalanceNoise(Balance.channels(p), self.fs, seed)
+        self.t = 0.0
+
+    def _mean(self, seconds: float, wind: bool) -> np.ndarray:
+        n = max(1, round(seconds * self.fs))
+        electrical, flow = self.noise.parts(n)
+        self.t += n / self.fs
+        scale = 0.5 * RHO * V**2 / self.q_ref if wind else 0.0
+        return (electrical + scale * flow).mean(axis=0)[:2]
+
+    def window(self, gap_s: float, T: float, wind: bool = True) -> tuple[np.ndarray, float]:
+        if gap_s > 0:
+            self._mean(gap_s, wind)
+        t0 = self.t
+        return self._mean(T, wind), 0.5 * (t0 + self.t)
+
+
 class Rig:
-    """The plant as the experiment sees it: (alpha, u) -> noisy [CL, CD]; the truth is kept aside.
+    """The plant measured through the matrix's protocol: (alpha, u) -> noisy [CL, CD] and the time of the
+    average; the truth is kept aside."""
 
-    noise (sigma_CL, sigma_CD) is the scatter of the balance's normal and axial channels (over q∞S); with
-    balance_axes it is drawn in the balance's axes and turned into the wind's by alpha, as the reduction
-    does the forces (processes/balance/frame.py), so that away from alpha 0 the lift channel's larger
-    scatter leaks into CD; else it is added to CL and CD as it is."""
-
-    def __init__(self, plant: Plant, domain: Domain, noise: tuple[float, float], seed: int,
-                 balance_axes: bool = True) -> None:
-        self.plant, self.domain, self.noise, self.balance_axes = plant, domain, np.array(noise), balance_axes
+    def __init__(self, plant: Plant, domain: Domain, matrix: Matrix, seed: int,
+                 white: tuple[float, float] | None = None, move_s: float = MOVE_S) -> None:
+        self.plant, self.domain, self.matrix, self.move_s = plant, domain, matrix, move_s
+        self.balance, self.white = Balance1kHz(seed), white
         self.rng = np.random.default_rng(seed)
+        self.drift = ZeroDrift(2)
+        self.since_zero = None if matrix.zero is None else matrix.zero.every
 
     def truth(self, x: np.ndarray) -> np.ndarray | None:
         try:
@@ -88,22 +107,85 @@ class Rig:
             return None  # past stall: the lifting line has no solution
         return np.array([r.CL, r.CD])
 
-    def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _zero(self) -> None:
+        z = self.matrix.zero
+        F, t = self.balance.window(ZERO_RAMP_S + z.settle_s, z.average_s, wind=False)
+        self.balance.window(ZERO_RAMP_S + z.settle_s, 0.0, wind=False)
+        self.drift.add(t, F)
+        self.since_zero = 0
+
+    def measure(self, x: np.ndarray, settle_s: float, average_s: float
+                ) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(measured [CL, CD], true [CL, CD], t) of a sample at x, None past stall (its time passes all the same)."""
+        if self.since_zero is not None and self.since_zero >= self.matrix.zero.every:
+            self._zero()
+        F, t = self.balance.window(self.move_s + settle_s, average_s)
+        if self.since_zero is not None:
+            self.since_zero += 1
         y = self.truth(x)
         if y is None:
             return None
-        n_cl, n_cd = self.rng.normal(0.0, self.noise)
-        if self.balance_axes:  # (n_cd, n_cl) are the axial and normal channels': into the wind's axes
-            n_cl, n_cd = to_wind(n_cd, n_cl, float(x[0]))
-        return y + np.array([n_cl, n_cd]), y
+        if self.white is not None:
+            return y + self.rng.normal(0.0, self.white), y, t
+        F = F - self.drift.offset(t) if self.drift.t else F
+        lift, drag = to_wind(F[0], F[1], float(x[0]))
+        return y + np.array([lift, drag]) / QS, y, t
 
 
-def average_scatter(T: float) -> tuple[float, float]:
-    """(sigma_CD, sigma_CL) of a T-second average of the rig's default balance at V, RHO: the std of the Fx
-    and Fy means over q∞S (at the optimum's few degrees of alpha the balance axes are nearly the wind's)."""
-    Fx, Fy, _ = Balance.channels(Balance.params)
-    qS = 0.5 * RHO * V**2 * AREA_M2
-    return average_std(Fx, T) / qS, average_std(Fy, T) / qS
+class GPBO:
+    """The peer: a plain GP Bayesian optimisation on scikit-learn, untuned.
+
+    A GaussianProcessRegressor for CL and one for CD (ARD Matérn-5/2 plus white noise, targets
+    normalised); each next sample the feasible random candidate of lowest CD mean − kappa·std +
+    PENALTY·(CL mean − CLt)²; the recommendation the optimisation sample its final model rates best."""
+
+    name = PEER
+    CANDIDATES = 4000
+    PENALTY = 30.0
+
+    def __init__(self, domain: Domain, seed: int = 0, kappa: float = 1.0) -> None:
+        self.domain, self.kappa, self.rng = domain, kappa, np.random.default_rng(seed)
+        self.x: list[np.ndarray] = []
+        self.y: list[np.ndarray] = []
+        self.proposed: list[np.ndarray] = []
+
+    def add(self, x: np.ndarray, y: np.ndarray, t: float) -> None:
+        self.x.append(np.asarray(x, float))
+        self.y.append(np.asarray(y, float))
+
+    def _models(self):
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+        X, Y = self.domain.normalise(np.array(self.x)), np.array(self.y)
+        out = []
+        for m in range(2):
+            kernel = ConstantKernel() * Matern(length_scale=np.ones(self.domain.dim), nu=2.5) + WhiteKernel(1e-2)
+            out.append(GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=1,
+                                                random_state=int(self.rng.integers(2**31))).fit(X, Y[:, m]))
+        return out
+
+    def _cost(self, models, xn: np.ndarray, CLt: float, kappa: float) -> np.ndarray:
+        CL = models[0].predict(xn)
+        CD, s = models[1].predict(xn, return_std=True)
+        return CD - kappa * s + self.PENALTY * (CL - CLt) ** 2
+
+    def propose(self, CLt: float, k: int) -> np.ndarray:
+        models = self._models()
+        lo, hi = self.domain.lo, self.domain.hi
+        X = lo + (hi - lo) * self.rng.random((self.CANDIDATES, self.domain.dim))
+        X = X[self.domain.feasible(X)]
+        x = X[int(np.argmin(self._cost(models, self.domain.normalise(X), CLt, self.kappa)))]
+        self.proposed.append(x)
+        return x
+
+    def recommend(self, CLt: float) -> np.ndarray:
+        P = np.array(self.proposed)
+        return P[int(np.argmin(self._cost(self._models(), self.domain.normalise(P), CLt, 0.0)))]
+
+
+def make_method(name: str, domain: Domain, seed: int):
+    return GPBO(domain, seed) if name == PEER else make(name, domain, seed)
 
 
 def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
@@ -111,100 +193,146 @@ def jig_reduction(plant: Plant, CL: float, CD: float) -> float:
     return 100.0 * (1.0 - CD / plant.trim(CL, np.zeros(len(plant.y_act)), V, RHO).CD)
 
 
-def run_seed(seed: int, a: argparse.Namespace, plant: Plant, domain: Domain, optimum: dict,
-             references: dict[float, dict]) -> dict:
-    rig = Rig(plant, domain, (a.noise_cl, a.noise_cd), seed, balance_axes=not a.wind_axes_noise)
-    trainer = Trainer(domain, seed=seed, **(PAPER_MODEL if a.paper_model else {"width": a.width}))
-    jig = np.column_stack([np.linspace(*domain.alpha, a.jig), np.zeros((a.jig, domain.q))])
-    bounds = None if a.wander_alpha is None else (np.r_[a.wander_alpha[0], domain.lo[1:]],
-                                                  np.r_[a.wander_alpha[1], domain.hi[1:]])
-    for x in np.vstack([jig, wander(domain, a.wandering, seed, bounds=bounds)]):
-        m = rig.measure(x)
-        if m is not None:
-            trainer.add(x, m[0])
-    say(f"seed {seed}: {len(trainer.buffer)} samples before the optimisation")
-    samples, errors = [], []
-    for k in range(a.iterations):
-        r = search(physical_predict(trainer.model, domain), a.clt, domain, seed=seed * 1000 + k)
-        m = rig.measure(r.x)
-        if m is None:
-            continue
-        (CL, CD), (CL_true, CD_true) = m
-        samples.append({"CL": float(CL), "CD": float(CD), "CL_true": float(CL_true), "CD_true": float(CD_true),
-                        "alpha": float(r.x[0]), "u_cmd": r.x[1:].tolist()})
-        errors.append(100.0 * (r.CD / CD_true - 1.0))
-        trainer.add(r.x, m[0])
-    out = {"model_CD_error_pct_median": round(float(np.median(errors)), 2),
-           "model_CD_error_pct_last": round(errors[-1], 2)}
-    final = physical_predict(trainer.model, domain)
-    for label, s in (("best", samples[best_index(samples, a.clt, final)]),
-                     ("best_by_readings", samples[best_index(samples, a.clt)]), ("last", samples[-1])):
-        try:
-            red = jig_reduction(plant, s["CL_true"], s["CD_true"])
-        except TrimError:
-            red = float("nan")
-        out[label] = {"reduction_pct": round(red, 3), "CL_error": round(abs(s["CL_true"] - a.clt), 4),
-                      "of_optimum_pct": round(100 * red / optimum["reduction_pct"], 1)}
-    say(f"seed {seed}: best measured {out['best']['of_optimum_pct']}% of the optimum's reduction, "
-        f"last {out['last']['of_optimum_pct']}%, model CD error at its optimum {out['model_CD_error_pct_median']}%")
+def _score(plant: Plant, y_true: np.ndarray | None, CLt: float, optimum: dict) -> dict:
+    if y_true is None:
+        return {"reduction_pct": float("nan"), "CL_error": float("nan"), "of_optimum_pct": float("nan")}
+    try:
+        red = jig_reduction(plant, float(y_true[0]), float(y_true[1]))
+    except TrimError:
+        red = float("nan")
+    return {"reduction_pct": round(red, 3), "CL_error": round(abs(float(y_true[0]) - CLt), 4),
+            "of_optimum_pct": round(100 * red / optimum["reduction_pct"], 1)}
+
+
+def run_method(name: str, seed: int, a: argparse.Namespace, matrix: Matrix, optimum: dict,
+               references: dict[float, dict]) -> dict:
+    """One method through the matrix's protocol on one seed's noise."""
+    plant, domain = Plant(preset=a.preset), Domain()
+    rig = Rig(plant, domain, matrix, seed, None if a.noise_cl is None else (a.noise_cl, a.noise_cd), a.move_s)
+    method = make_method(name, domain, seed)
+    t_search, samples, CLt = [], [], None
+    for phase in matrix.phases:
+        if phase.kind == "baseline":  # no misalignment off-line: alpha = psi; the sweep inside the domain teaches
+            for psi in phase.psi:
+                x = np.r_[psi, np.zeros(domain.q)]
+                m = rig.measure(x, phase.settle_s, phase.average_s)
+                if m is not None and domain.alpha[0] <= psi <= domain.alpha[1]:
+                    method.add(x, m[0], m[2])
+        elif phase.kind == "wandering":
+            bounds = None if phase.bounds is None else (np.array([b[0] for b in phase.bounds]),
+                                                         np.array([b[1] for b in phase.bounds]))
+            for x in wander(domain, phase.samples, phase.seed, bounds=bounds, fraction=phase.fraction):
+                m = rig.measure(x, phase.settle_s, phase.average_s)
+                if m is not None:
+                    method.add(x, m[0], m[2])
+        elif phase.kind == "optimisation":
+            CLt = phase.CLt
+            for k in range(phase.samples):
+                t0 = time.perf_counter()
+                x = method.propose(CLt, k)
+                t_search.append(time.perf_counter() - t0)
+                m = rig.measure(x, phase.settle_s, phase.average_s)
+                if m is None:
+                    continue
+                samples.append((x, m[0], m[1]))
+                method.add(x, m[0], m[2])
+    out: dict = {"search_s_median": round(float(np.median(t_search)), 3)}
+    x_rec = method.recommend(CLt)
+    out["recommended"] = _score(plant, rig.truth(x_rec), CLt, optimum)
+    out["recommended"]["alpha"] = round(float(x_rec[0]), 3)
+    final = _final_predict(method)
+    if final is not None:  # the optimisation sample the final model rates best (eq. 3 on its prediction)
+        Y = final(np.array([s[0] for s in samples]))
+        out["best"] = _score(plant, samples[int(np.argmin(J(Y[:, 0], Y[:, 1], CLt)))][2], CLt, optimum)
+    out["last"] = _score(plant, samples[-1][2], CLt, optimum)
     if a.offline:
-        optima = predict_optima(trainer.model, domain, a.offline, seed)
-        against_truth(optima, domain, plant.p.preset, V, RHO, references)
+        optima = []
+        for c in a.offline:
+            x = x_rec if c == CLt else method.recommend(c)
+            optima.append({"CLt": c, "alpha": float(x[0]), "z": domain.z(x).tolist(), "CD_hat": float("nan")})
+        against_truth(optima, domain, a.preset, V, RHO, references)
         out["offline"] = {f"{o['CLt']:.2f}": round(o["truth"].get("CD_error_pct", float("nan")), 2) for o in optima}
-        say(f"seed {seed}: offline, % above the true optimum's CD: {out['offline']}")
+    say(f"seed {seed} {name}: recommended {out['recommended']['of_optimum_pct']} % of the optimum "
+        f"(|CL - CLt| {out['recommended']['CL_error']}), last {out['last']['of_optimum_pct']} %"
+        + (f", offline {out['offline']}" if a.offline else ""))
     return out
 
 
-def offline_summary(per_seed: list[dict]) -> dict:
-    """Per CLt over the seeds: the median, min and max % above the true optimum's CD, and how many are within 1 %."""
-    rows = {clt: np.array([s["offline"][clt] for s in per_seed]) for clt in per_seed[0]["offline"]}
-    return {clt: {"median": round(float(np.median(v)), 2), "min": float(v.min()), "max": float(v.max()),
-                  "within_1pct": int(np.sum(v <= 1.0)), "seeds": len(v)} for clt, v in rows.items()}
+def _final_predict(method):
+    """The method's final model as physical x (n, dim) -> [CL, CD] (n, 2); None for the peer."""
+    if hasattr(method, "trainer") and method.trainer is not None:
+        return lambda X: method.trainer.model.predict(method.domain.normalise(X))
+    if hasattr(method, "model") and hasattr(method.model, "predict"):
+        return lambda X: method.model.predict(X)[0]
+    return None
+
+
+def _task(args):
+    name, seed, a, matrix, optimum, references = args
+    return name, seed, run_method(name, seed, a, matrix, optimum, references)
+
+
+def summarise(per: dict[str, dict[str, dict]], offline: bool) -> dict:
+    """Per method over the seeds: median, min, max of the recommended share of the optimum and its CL error."""
+    out = {}
+    for name, seeds in per.items():
+        rec = np.array([s["recommended"]["of_optimum_pct"] for s in seeds.values()])
+        cl = np.array([s["recommended"]["CL_error"] for s in seeds.values()])
+        row = {"median": float(np.nanmedian(rec)), "min": float(np.nanmin(rec)), "max": float(np.nanmax(rec)),
+               "CL_error_max": float(np.nanmax(cl)),
+               "best_median": float(np.nanmedian([s.get("best", s["recommended"])["of_optimum_pct"]
+                                                  for s in seeds.values()])),
+               "search_s_median": float(np.median([s["search_s_median"] for s in seeds.values()]))}
+        if offline:
+            clts = next(iter(seeds.values()))["offline"]
+            row["offline_CD_above_optimum_pct"] = {
+                c: {"median": float(np.nanmedian(v := np.array([s["offline"][c] for s in seeds.values()]))),
+                    "max": float(np.nanmax(v)), "within_1pct": int(np.sum(v <= 1.0)), "seeds": len(v)}
+                for c in clts}
+        out[name] = row
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="one line of JSON (default: indented)")
+    ap.add_argument("--matrix", default=str(ROOT / "matrices" / "quick.yaml"), help="the protocol (a test matrix)")
+    ap.add_argument("--methods", nargs="+", default=[*METHODS, PEER], choices=[*METHODS, PEER])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--jig", type=int, default=18)
-    ap.add_argument("--wandering", type=int, default=150)
-    ap.add_argument("--iterations", type=int, default=15)
-    ap.add_argument("--clt", type=float, default=0.65)
-    ap.add_argument("--average-s", type=float, default=8.0,
-                    help="the balance average whose scatter the samples get (the rig's default balance noise)")
-    ap.add_argument("--noise-cl", type=float, help="sigma_CL instead of --average-s's")
-    ap.add_argument("--noise-cd", type=float, help="sigma_CD instead of --average-s's")
-    ap.add_argument("--wind-axes-noise", action="store_true",
-                    help="add the scatter to CL and CD as it is, not in the balance's axes turned by alpha")
-    ap.add_argument("--paper-model", action="store_true",
-                    help="the paper's networks alone (no trend, radii one neuron spacing), as the rig had before")
-    ap.add_argument("--width", type=float, default=WIDTH,
-                    help=f"the networks' initial radii in neuron spacings (default {WIDTH}; rbf.py)")
-    ap.add_argument("--wander-alpha", type=float, nargs=2, metavar=("LO", "HI"),
-                    help="the wandering design's alpha bounds (deg; a matrix's wandering bounds, u's as the domain's)")
+    ap.add_argument("--preset", default="physical", help="the plant's preset (physical, paper)")
+    ap.add_argument("--move-s", type=float, default=MOVE_S, help="s a sample takes to move, before its settle_s")
+    ap.add_argument("--noise-cl", type=float, help="independent Gaussian scatter per sample instead of the balance")
+    ap.add_argument("--noise-cd", type=float, help="(with --noise-cl)")
     ap.add_argument("--offline", type=float, nargs="+", metavar="CLT",
                     help="then predict the optimum at each CLT off-line and compare it with the plant's")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     a = ap.parse_args(argv)
-    if not a.average_s > 0:
-        ap.error("--average-s must be > 0")
-    sigma_cd, sigma_cl = average_scatter(a.average_s)
-    a.noise_cl = sigma_cl if a.noise_cl is None else a.noise_cl
-    a.noise_cd = sigma_cd if a.noise_cd is None else a.noise_cd
-    if a.iterations < 1 or a.wandering < 1 or a.jig < 2 or min(a.noise_cl, a.noise_cd) < 0:
-        ap.error("need iterations >= 1, wandering >= 1, jig >= 2 and noise >= 0")
-    t0, plant, domain = time.monotonic(), Plant(preset="physical"), Domain()
-    say(f"the plant's optimum at CLt {a.clt}")
-    ref = reference(plant, a.clt, domain.z_max, V, RHO)
-    optimum = {"reduction_pct": ref["reduction_pct"], "CD": ref["CD_opt"], "CD_jig": ref["CD_jig"]}
-    references = {a.clt: ref}
-    per_seed = {str(s): run_seed(s, a, plant, domain, optimum, references) for s in a.seeds}
-    shares = [per_seed[str(s)]["best"]["of_optimum_pct"] for s in a.seeds]
-    summary = {"best_of_optimum_pct_median": float(np.median(shares)), "min": min(shares), "max": max(shares),
-               "target_pct": 85.0}
-    if a.offline:
-        summary["offline_CD_above_optimum_pct"] = offline_summary(list(per_seed.values()))
-    result = {"config": {k: v for k, v in vars(a).items() if k != "json"}, "optimum": optimum,
-              "summary": summary, "per_seed": per_seed, "wall_s": round(time.monotonic() - t0, 1)}
+    if (a.noise_cl is None) != (a.noise_cd is None) or min(a.noise_cl or 0, a.noise_cd or 0) < 0:
+        ap.error("--noise-cl and --noise-cd go together, each >= 0")
+    if a.move_s < 0 or a.workers < 1:
+        ap.error("--move-s must be >= 0 and --workers >= 1")
+    matrix = load_matrix(a.matrix)
+    opt = [p for p in matrix.phases if p.kind == "optimisation"]
+    if len(opt) != 1:
+        ap.error(f"{a.matrix}: the bench runs matrices with one optimisation phase (this one has {len(opt)})")
+    t0, plant, domain, CLt = time.monotonic(), Plant(preset=a.preset), Domain(), opt[0].CLt
+    say(f"the plant's optimum at CLt {CLt}")
+    ref = reference(plant, CLt, domain.z_max, V, RHO)
+    optimum = {"reduction_pct": ref["reduction_pct"], "CD": ref["CD_opt"], "CD_jig": ref["CD_jig"],
+               "alpha": ref["alpha"]}
+    references = {CLt: ref}
+    for c in a.offline or ():
+        if c not in references:
+            say(f"the plant's optimum at CLt {c}")
+            references[c] = reference(plant, c, domain.z_max, V, RHO)
+    tasks = [(name, s, a, matrix, optimum, references) for s in a.seeds for name in a.methods]
+    per: dict[str, dict[str, dict]] = {name: {} for name in a.methods}
+    with ProcessPoolExecutor(a.workers) as pool:
+        for name, seed, out in pool.map(_task, tasks):
+            per[name][str(seed)] = out
+    result = {"config": {k: v for k, v in vars(a).items() if k != "json"}, "matrix": matrix.name,
+              "optimum": optimum, "summary": summarise(per, bool(a.offline)), "per_seed": per,
+              "wall_s": round(time.monotonic() - t0, 1)}
     print(json.dumps(result) if a.json else json.dumps(result, indent=1))
     return 0
 

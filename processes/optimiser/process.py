@@ -8,8 +8,9 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 - misalignment: Algorithm 2 on that sweep gives eps; the sweep is reduced again with it and its
   samples inside the domain go to the trainer;
 - wandering: space-filling pseudo-random (alpha, u) within the box and the TE limit;
-- optimisation: for each sample, the newest model that has learnt every sample so far is searched by
-  CMA-ES (search.py) for the CLt, and its best (alpha, u) is measured.
+- optimisation: for each sample, once the trainer's model has learnt every sample so far, the matrix's
+  method (methods.py, param `method`: "rbf" by default, "gp", "paper") proposes the next (alpha, u),
+  which is measured; at the end the method's recommendation goes to recommendation.json.
 With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
 samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
 before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
@@ -44,10 +45,11 @@ from processes.wing.geometry import CHORD_M, N_ACTUATORS, SPAN_M
 
 from .domain import Domain
 from .matrix import Matrix, Phase, load_matrix
+from .methods import DEFAULT as DEFAULT_METHOD
+from .methods import METHODS
+from .methods import make as make_method
 from .misalignment import estimate_misalignment
-from .offline import physical_predict
 from .reduction import RunningMean, ZeroDrift, coefficients, dynamic_pressure
-from .search import search
 from .wander import wander
 
 V_OFF = 0.2  # m/s: the wind counts as off (a wind-off zero) below this
@@ -82,6 +84,7 @@ class Optimiser(Process):
         "timeout_s": 60.0,  # longest wait for the table, the shape or a model
         "report": True,  # write report.md and the figures at the end
         "seed": 0,  # CMA-ES
+        "method": DEFAULT_METHOD,  # how the optimisation samples are chosen (methods.py: rbf, gp, paper)
     }
     outputs = (
         Var("opt.psi_ref", unit="deg", limits=(-20.0, 20.0), description="table angle reference: alpha - eps"),
@@ -104,6 +107,8 @@ class Optimiser(Process):
     def check_params(cls, p):
         load_matrix(p["matrix"])  # a matrix error names the phase and key
         Domain(tuple(p["alpha_range"]), tuple(p["u_range"]), 5, float(p["z_max_mm"]))
+        if p["method"] not in METHODS:
+            raise ValueError(f"method = {p['method']!r} is not one of {', '.join(METHODS)}")
         for key in ("area_m2", "timeout_s"):
             if not p[key] > 0:
                 raise ValueError(f"{key} = {p[key]} must be > 0")
@@ -114,7 +119,9 @@ class Optimiser(Process):
         self.domain = Domain(tuple(p["alpha_range"]), tuple(p["u_range"]), 5, float(p["z_max_mm"]))
         self.eps = 0.0
         self.count = 0  # samples measured
-        self.taught: set[int] = set()  # ids of the samples given to the trainer
+        self.taught: set[int] = set()  # ids of the samples given to the trainer (and to the method)
+        self.method = make_method(p["method"], self.domain, p["seed"],
+                                  **({} if p["method"] == "gp" else {"model": lambda: self.model}))
         self.samples: list[dict] = []
         self.drift = ZeroDrift(3)  # the balance's zero from wind-off zeros (matrix `zero`; none: no correction)
         self.since_zero = 0 if self.matrix.zero is None else self.matrix.zero.every  # the first is due at once
@@ -205,7 +212,7 @@ class Optimiser(Process):
             self._teach_baseline()
         for r in self.samples:
             if r["phase"] != "baseline":
-                self._teach(r["i"], np.r_[r["alpha"], r["u_cmd"]], r["CL"], r["CD"])
+                self._teach(r["i"], np.r_[r["alpha"], r["u_cmd"]], r["CL"], r["CD"], r["t_average"])
 
     def _done_in(self, k: int) -> int:
         """Samples of phase k recorded so far."""
@@ -258,7 +265,7 @@ class Optimiser(Process):
             CL, CD = coefficients(s["F"][0], s["F"][1], alpha, s["q"], self.p["area_m2"])
             points.append({"psi": s["psi"], "alpha": alpha, "CL": float(CL), "CD": float(CD)})
             if self.domain.alpha[0] <= alpha <= self.domain.alpha[1]:
-                self._teach(s["i"], np.r_[alpha, np.zeros(5)], CL, CD)
+                self._teach(s["i"], np.r_[alpha, np.zeros(5)], CL, CD, s["t_average"])
         journal.dump(self.dir / "baseline.json", {"eps": self.eps, "points": points})
 
     def _wandering(self, phase: Phase, done: int) -> None:
@@ -276,15 +283,23 @@ class Optimiser(Process):
 
     def _optimisation(self, phase: Phase, done: int) -> None:
         for k in range(done, phase.samples):
-            model = self._newest_model()
-            if model is None:
+            if self._newest_model() is None:  # every method waits for it: the report's model learns them all
                 return
-            res = search(physical_predict(model, self.domain), phase.CLt, self.domain,
-                         seed=self.p["seed"] + self.count)
-            self.write("opt.prediction", np.array([res.CL, res.CD]))
-            if not self._sample(phase, res.alpha - self.eps, res.u, alpha_cmd=res.alpha,
-                                prediction=(res.CL, res.CD), search_s=res.seconds):
+            t = time.perf_counter()
+            x = self.method.propose(phase.CLt, self.count)
+            search_s = time.perf_counter() - t
+            CL, CD = (float(v) for v in self.method.predict(x))
+            self.write("opt.prediction", np.array([CL, CD]))
+            if not self._sample(phase, x[0] - self.eps, x[1:], alpha_cmd=float(x[0]), prediction=(CL, CD),
+                                search_s=search_s):
                 return
+        x = self.method.recommend(phase.CLt)
+        CL, CD = (float(v) for v in self.method.predict(x))
+        journal.dump(self.dir / "recommendation.json", {
+            "method": self.method.name, "CLt": phase.CLt, "alpha": float(x[0]), "u": x[1:].tolist(),
+            "z": self.domain.z(x).tolist(), "CL_hat": CL, "CD_hat": CD})
+        self.say(f"{self.method.name} recommends alpha {x[0]:+.2f} deg, u [{', '.join(f'{v:+.2f}' for v in x[1:])}] mm "
+                 f"at CLt {phase.CLt} (model: CL {CL:.4f}, CD {CD:.5f})")
 
     # --- one sample
     def _sample(self, phase: Phase, psi_ref: float, u: np.ndarray, alpha_cmd: float | None,
@@ -329,7 +344,7 @@ class Optimiser(Process):
         self.count += 1
         self.since_zero += 1
         if phase.kind != "baseline":  # the sweep is taught once eps is known (misalignment)
-            self._teach(record["i"], np.r_[alpha, u], CL, CD)
+            self._teach(record["i"], np.r_[alpha, u], CL, CD, m["t"])
         self._progress(phase, record)
         return True
 
@@ -451,10 +466,13 @@ class Optimiser(Process):
         return False
 
     # --- the trainer
-    def _teach(self, i: int, x: np.ndarray, CL: float, CD: float) -> None:
-        """Sample i (its record's id) to the trainer, which learns each id once."""
+    def _teach(self, i: int, x: np.ndarray, CL: float, CD: float, t: float) -> None:
+        """Sample i (its record's id; t its average's time) to the trainer, which learns each id once, and to
+        the method."""
         self.write("opt.sample", np.r_[i, x, CL, CD])
         self.bus.end_step()
+        if i not in self.taught:
+            self.method.add(x, np.array([CL, CD]), t)
         self.taught.add(i)
 
     def _newest_model(self) -> OnboardModel | None:
@@ -485,7 +503,8 @@ class Optimiser(Process):
         fig = json.loads(s.value)
         journal.append(self.dir / "training.jsonl", {
             "version": s.seq, "trained_on": fig["trained_on"], "buffer_size": fig["samples"], "n_train": fig["train"],
-            "n_val": fig["validation"], "rmse_train": fig["rmse_train"], "rmse_val": fig["rmse_val"],
+            "n_val": fig["validation"], "rmse_train": fig["rmse_train"],
+            "rmse_val": fig["rmse_val"] or [None, None],  # none held out: the trainer learns every sample
             "seconds": fig["seconds"], "t": time.time()})
 
     # --- record and progress

@@ -1,0 +1,129 @@
+"""How the optimisation phase picks its samples and what it recommends: one small class per method.
+
+A method learns each measured sample (`add`: physical x, [CL, CD], the time of its average) and answers
+`propose(CLt, k)`, the next optimisation sample, and `recommend(CLt)`, the shape it hands over. Pure
+numpy: the optimiser process runs them on the rig, tools/bench_loop.py off-line on the plant.
+
+- "paper": Algorithm 1 as printed: the two RBF networks alone, CMA-ES on their mean (§III).
+- "rbf" (the default): the networks on a polynomial trend (rbf.py), CMA-ES on their mean.
+- "gp": a GP of CL and CD that models the balance's slow wander in time (gp.py); each
+  sample minimises the lower confidence bound CD − kappa·σ_CD at the predicted CLt within the TE
+  limit (Bayesian optimisation's LCB with the constraint handled exactly by the search), so the model's
+  uncertainty draws samples where the drag could be lower; the recommendation is the optimum of the
+  final model's mean. On bench_loop's quick protocol (seeds 1–24, the balance's noise in time) it
+  ties "rbf" (median 73 against 74 % of the true optimum), so it is not yet the default.
+The RBF methods take their model from `model` (the trainer's on the rig, a local `Trainer` off-line).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from .domain import Domain
+from .gp import LiftDragGP
+from .offline import PAPER_MODEL, WIDTH, Trainer, physical_predict
+from .search import search
+
+METHODS = ("gp", "rbf", "paper")
+DEFAULT = "rbf"
+KAPPA = 1.0  # the LCB's weight on the CD std (method "gp")
+
+
+class Method(Protocol):
+    name: str
+
+    def add(self, x: np.ndarray, y: np.ndarray, t: float) -> None: ...
+
+    def propose(self, CLt: float, k: int) -> np.ndarray: ...
+
+    def recommend(self, CLt: float) -> np.ndarray: ...
+
+    def predict(self, x: np.ndarray) -> np.ndarray: ...
+
+
+class Networks:
+    """The RBF methods ("paper", "rbf"): CMA-ES on the mean of the newest onboard model.
+
+    model: where the newest model comes from (the trainer's, on the rig); None trains one here."""
+
+    def __init__(self, domain: Domain, name: str = "rbf", seed: int = 0,
+                 model: Callable[[], object] | None = None) -> None:
+        if name not in ("rbf", "paper"):
+            raise ValueError(f"Networks method {name!r} must be 'rbf' or 'paper'")
+        self.name, self.domain, self.seed = name, domain, seed
+        self.trainer = None if model is not None else Trainer(
+            domain, seed=seed, **(PAPER_MODEL if name == "paper" else {"width": WIDTH}))
+        self._model = model if model is not None else (lambda: self.trainer.model)
+
+    def add(self, x: np.ndarray, y: np.ndarray, t: float) -> None:
+        if self.trainer is not None:
+            self.trainer.add(x, y)
+
+    def propose(self, CLt: float, k: int) -> np.ndarray:
+        return search(physical_predict(self._model(), self.domain), CLt, self.domain, seed=self.seed * 1000 + k).x
+
+    def recommend(self, CLt: float) -> np.ndarray:
+        return search(physical_predict(self._model(), self.domain), CLt, self.domain, seed=_recommend_rng(self.seed)).x
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """[CL, CD] the newest model predicts at physical x (dim,)."""
+        return physical_predict(self._model(), self.domain)(np.asarray(x, float)[None])[0]
+
+
+class GaussianProcess:
+    """Method "gp": LCB samples on the GP of gp.py, the final mean's optimum recommended."""
+
+    name = "gp"
+
+    def __init__(self, domain: Domain, seed: int = 0, kappa: float = KAPPA) -> None:
+        if not kappa >= 0:
+            raise ValueError(f"kappa = {kappa} must be >= 0")
+        self.domain, self.seed, self.kappa = domain, seed, kappa
+        self.model = LiftDragGP(domain)
+        self.x: list[np.ndarray] = []
+        self.y: list[np.ndarray] = []
+        self.t: list[float] = []
+        self._fitted = 0
+
+    def add(self, x: np.ndarray, y: np.ndarray, t: float) -> None:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.isfinite(t)):
+            raise ValueError(f"a sample must be finite: x {x.tolist()}, y {y.tolist()}, t {t}")
+        self.x.append(x)
+        self.y.append(y)
+        self.t.append(float(t))
+
+    def _fit(self) -> None:
+        if self._fitted != len(self.x):
+            self.model.fit(np.array(self.x), np.array(self.y), np.array(self.t))
+            self._fitted = len(self.x)
+
+    def propose(self, CLt: float, k: int) -> np.ndarray:
+        self._fit()
+        return search(self.model.lower_bound(self.kappa), CLt, self.domain, seed=self.seed * 1000 + k).x
+
+    def recommend(self, CLt: float) -> np.ndarray:
+        self._fit()
+        return search(self.model.lower_bound(0.0), CLt, self.domain, seed=_recommend_rng(self.seed)).x
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """[CL, CD] the GP's mean at physical x (dim,)."""
+        self._fit()
+        return self.model.predict(np.asarray(x, float)[None])[0][0]
+
+
+def _recommend_rng(seed: int) -> np.random.Generator:
+    """The recommendation's search draws apart from every proposal's (seed * 1000 + k)."""
+    return np.random.default_rng((seed, 1 << 20))
+
+
+def make(name: str, domain: Domain, seed: int = 0, **kwargs) -> Method:
+    """The method called `name` (METHODS)."""
+    if name == "gp":
+        return GaussianProcess(domain, seed, **kwargs)
+    if name in ("rbf", "paper"):
+        return Networks(domain, name, seed, **kwargs)
+    raise ValueError(f"unknown method {name!r}: choose one of {', '.join(METHODS)}")
