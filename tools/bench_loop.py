@@ -42,11 +42,11 @@ sys.path.insert(0, str(ROOT))
 from processes.balance import PROCESS as Balance  # noqa: E402
 from processes.balance.frame import to_wind  # noqa: E402
 from processes.balance.noise import BalanceNoise  # noqa: E402
-from processes.optimiser.cost import J  # noqa: E402
 from processes.optimiser.domain import Domain  # noqa: E402
 from processes.optimiser.matrix import Matrix, load_matrix  # noqa: E402
 from processes.optimiser.methods import METHODS, make  # noqa: E402
 from processes.optimiser.reduction import AREA_M2, ZeroDrift  # noqa: E402
+from processes.optimiser.report import best_index  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
@@ -65,8 +65,8 @@ def say(msg: str) -> None:
 
 
 class Balance1kHz:
-    """The rig's balance noise in time: `window(gap_s, T)` lets gap_s pass, then returns the mean force noise
-    [Fx, Fy] (N) of a T-second window and its middle time; `zero` the same with the wind off."""
+    """The rig's balance noise in time: `wait(s)` lets s seconds pass, `window(gap_s, T)` waits gap_s, then
+    returns the mean force noise [Fx, Fy] (N) of a T-second window and its middle time (wind=False: off)."""
 
     def __init__(self, seed: int) -> None:
         p = Balance.params
@@ -81,9 +81,12 @@ class Balance1kHz:
         scale = 0.5 * RHO * V**2 / self.q_ref if wind else 0.0
         return (electrical + scale * flow).mean(axis=0)[:2]
 
+    def wait(self, seconds: float, wind: bool = True) -> None:
+        if seconds > 0:
+            self._mean(seconds, wind)
+
     def window(self, gap_s: float, T: float, wind: bool = True) -> tuple[np.ndarray, float]:
-        if gap_s > 0:
-            self._mean(gap_s, wind)
+        self.wait(gap_s, wind)
         t0 = self.t
         return self._mean(T, wind), 0.5 * (t0 + self.t)
 
@@ -110,7 +113,7 @@ class Rig:
     def _zero(self) -> None:
         z = self.matrix.zero
         F, t = self.balance.window(ZERO_RAMP_S + z.settle_s, z.average_s, wind=False)
-        self.balance.window(ZERO_RAMP_S + z.settle_s, 0.0, wind=False)
+        self.balance.wait(ZERO_RAMP_S + z.settle_s, wind=False)
         self.drift.add(t, F)
         self.since_zero = 0
 
@@ -127,7 +130,7 @@ class Rig:
             return None
         if self.white is not None:
             return y + self.rng.normal(0.0, self.white), y, t
-        F = F - self.drift.offset(t) if self.drift.t else F
+        F = F - self.drift.offset(t)
         lift, drag = to_wind(F[0], F[1], float(x[0]))
         return y + np.array([lift, drag]) / QS, y, t
 
@@ -137,7 +140,8 @@ class GPBO:
 
     A GaussianProcessRegressor for CL and one for CD (ARD Matérn-5/2 plus white noise, targets
     normalised); each next sample the feasible random candidate of lowest CD mean − kappa·std +
-    PENALTY·(CL mean − CLt)²; the recommendation the optimisation sample its final model rates best."""
+    PENALTY·(CL mean − CLt)²; the recommendation the optimisation sample its final model rates best.
+    `predict` is its final models' means (fitted at each call: the bench asks once)."""
 
     name = PEER
     CANDIDATES = 4000
@@ -182,6 +186,10 @@ class GPBO:
     def recommend(self, CLt: float) -> np.ndarray:
         P = np.array(self.proposed)
         return P[int(np.argmin(self._cost(self._models(), self.domain.normalise(P), CLt, 0.0)))]
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        xn = self.domain.normalise(X)
+        return np.column_stack([m.predict(xn) for m in self._models()])
 
 
 def make_method(name: str, domain: Domain, seed: int):
@@ -234,17 +242,15 @@ def run_method(name: str, seed: int, a: argparse.Namespace, matrix: Matrix, opti
                 m = rig.measure(x, phase.settle_s, phase.average_s)
                 if m is None:
                     continue
-                samples.append((x, m[0], m[1]))
+                samples.append({"alpha": float(x[0]), "u_cmd": x[1:].tolist(), "true": m[1]})
                 method.add(x, m[0], m[2])
     out: dict = {"search_s_median": round(float(np.median(t_search)), 3)}
     x_rec = method.recommend(CLt)
     out["recommended"] = _score(plant, rig.truth(x_rec), CLt, optimum)
     out["recommended"]["alpha"] = round(float(x_rec[0]), 3)
-    final = _final_predict(method)
-    if final is not None:  # the optimisation sample the final model rates best (eq. 3 on its prediction)
-        Y = final(np.array([s[0] for s in samples]))
-        out["best"] = _score(plant, samples[int(np.argmin(J(Y[:, 0], Y[:, 1], CLt)))][2], CLt, optimum)
-    out["last"] = _score(plant, samples[-1][2], CLt, optimum)
+    # the optimisation sample the final model rates best, as the report rates them
+    out["best"] = _score(plant, samples[best_index(samples, CLt, method.predict)]["true"], CLt, optimum)
+    out["last"] = _score(plant, samples[-1]["true"], CLt, optimum)
     if a.offline:
         optima = []
         for c in a.offline:
@@ -256,15 +262,6 @@ def run_method(name: str, seed: int, a: argparse.Namespace, matrix: Matrix, opti
         f"(|CL - CLt| {out['recommended']['CL_error']}), last {out['last']['of_optimum_pct']} %"
         + (f", offline {out['offline']}" if a.offline else ""))
     return out
-
-
-def _final_predict(method):
-    """The method's final model as physical x (n, dim) -> [CL, CD] (n, 2); None for the peer."""
-    if hasattr(method, "trainer") and method.trainer is not None:
-        return lambda X: method.trainer.model.predict(method.domain.normalise(X))
-    if hasattr(method, "model") and hasattr(method.model, "predict"):
-        return lambda X: method.model.predict(X)[0]
-    return None
 
 
 def _task(args):
@@ -280,8 +277,7 @@ def summarise(per: dict[str, dict[str, dict]], offline: bool) -> dict:
         cl = np.array([s["recommended"]["CL_error"] for s in seeds.values()])
         row = {"median": float(np.nanmedian(rec)), "min": float(np.nanmin(rec)), "max": float(np.nanmax(rec)),
                "CL_error_max": float(np.nanmax(cl)),
-               "best_median": float(np.nanmedian([s.get("best", s["recommended"])["of_optimum_pct"]
-                                                  for s in seeds.values()])),
+               "best_median": float(np.nanmedian([s["best"]["of_optimum_pct"] for s in seeds.values()])),
                "search_s_median": float(np.median([s["search_s_median"] for s in seeds.values()]))}
         if offline:
             clts = next(iter(seeds.values()))["offline"]

@@ -35,11 +35,17 @@ SQRT5 = np.sqrt(5.0)
 BOUNDS = {"s_f": (1e-3, 3.0), "ell": (0.15, 6.0), "s_g": (1e-3, 3.0), "noise": (1e-3, 3.0)}
 TAU_S = 8.0  # s: the balance's slow wander (processes/balance/noise.py, the rig's slow_tau_s)
 V_BOUNDS = (1e-6, 1e2)  # a trend group's prior variance, per standardised coefficient
-V_CONST = 1e2  # a vague prior on the constant  # vague priors: the constant and the drift
+V_CONST = 1e2  # a vague prior on the constant
 
 
 def matern52(r: np.ndarray) -> np.ndarray:
     return (1.0 + SQRT5 * r + 5.0 / 3.0 * r * r) * np.exp(-SQRT5 * r)
+
+
+def _matern52_and_slope(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """matern52(r / ell) and its derivative in log ell, from r = distance / ell."""
+    e = np.exp(-SQRT5 * r)
+    return (1.0 + SQRT5 * r + 5.0 / 3.0 * r * r) * e, 5.0 / 3.0 * r * r * (1.0 + SQRT5 * r) * e
 
 
 def _distances(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -65,7 +71,7 @@ class _Fit:
 
 
 class Output:
-    """The GP of one output over features `features(x cube, X_train?)`, fitted by maximum marginal likelihood."""
+    """The GP of one output over its trend's features, fitted by maximum marginal likelihood."""
 
     def __init__(self, groups: np.ndarray, tau_s: float = TAU_S) -> None:
         if not tau_s > 0:
@@ -95,24 +101,26 @@ class Output:
         const = Z[:, g < 0].sum(1)
         fixed = V_CONST * np.outer(const, const)
         n = len(y)
+        I = np.eye(n)
 
-        def nll(theta: np.ndarray) -> tuple[float, np.ndarray]:
+        def covariance(theta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+            """K at the log hyperparameters theta, and dK / d theta_i for each."""
             v = np.exp(theta[:self.n_groups])
             s_f, ell, s_g, noise = np.exp(theta[self.n_groups:])
-            r = R / ell
-            M = matern52(r)
-            K = fixed + sum(vk * Zk for vk, Zk in zip(v, ZZ)) + s_f**2 * M + s_g**2 * E + (noise**2 + 1e-8) * np.eye(n)
+            M, dM = _matern52_and_slope(R / ell)
+            parts = [vk * Zk for vk, Zk in zip(v, ZZ)] + [s_f**2 * M, s_g**2 * E, noise**2 * I]
+            K = fixed + sum(parts) + 1e-8 * I
+            return K, parts[:-3] + [2 * parts[-3], s_f**2 * dM, 2 * parts[-2], 2 * parts[-1]]
+
+        def nll(theta: np.ndarray) -> tuple[float, np.ndarray]:
+            K, grads = covariance(theta)
             try:
                 c = cho_factor(K, lower=True)
             except np.linalg.LinAlgError:
                 return 1e10, np.zeros_like(theta)
             a = cho_solve(c, ys)
-            Kinv = cho_solve(c, np.eye(n))
-            W = np.outer(a, a) - Kinv  # d nll = -0.5 tr(W dK)
+            W = np.outer(a, a) - cho_solve(c, I)  # d nll = -0.5 tr(W dK)
             value = 0.5 * ys @ a + np.sum(np.log(np.diag(c[0]))) + 0.5 * n * np.log(2 * np.pi)
-            dM = 5.0 / 3.0 * r * r * (1.0 + SQRT5 * r) * np.exp(-SQRT5 * r)  # dM / d log ell
-            grads = [vk * Zk for vk, Zk in zip(v, ZZ)] + [2 * s_f**2 * M, s_f**2 * dM, 2 * s_g**2 * E,
-                                                         2 * noise**2 * np.eye(n)]
             return value, np.array([-0.5 * np.sum(W * G) for G in grads])
 
         # from the default start and from the previous fit's: a warm start alone can stay in a basin that
@@ -123,12 +131,10 @@ class Output:
                          options={"maxiter": 200}) for s in starts]
         theta = min(fits, key=lambda r: r.fun).x
         v = np.exp(theta[:self.n_groups])
-        s_f, ell, s_g, noise = np.exp(theta[self.n_groups:])
-        var = np.where(g < 0, V_CONST, v[np.maximum(g, 0)])
-        K = (Z * var) @ Z.T + s_f**2 * matern52(R / ell) + s_g**2 * E + (noise**2 + 1e-8) * np.eye(n)
-        L = np.linalg.cholesky(K)
-        self.fit_ = _Fit(mu, sd, var, s_f, ell, X, Z, L, cho_solve((L, True), ys), y_mean, y_scale, theta)
-        self.hyper = {"s_f": s_f, "ell": ell, "s_g": s_g, "noise": noise}
+        s_f, ell = np.exp(theta[self.n_groups:self.n_groups + 2])
+        L = np.linalg.cholesky(covariance(theta)[0])
+        self.fit_ = _Fit(mu, sd, np.where(g < 0, V_CONST, v[np.maximum(g, 0)]), s_f, ell, X, Z, L,
+                         cho_solve((L, True), ys), y_mean, y_scale, theta)
 
     def predict(self, Xs: np.ndarray, Fs: np.ndarray, std: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """The wing's part φ·w + f at cube points Xs (m, dim) with features Fs: mean (m,) and, with std, its std."""
@@ -149,7 +155,8 @@ class LiftDragGP:
     def __init__(self, domain: Domain, tau_s: float = TAU_S) -> None:
         self.domain = domain
         q = domain.q
-        self.lift = Output(_lift_groups(q), tau_s)
+        # CL's trend_features are the first columns of CD's drag_features, with the same groups
+        self.lift = Output(drag_groups(q)[:trend_features(np.zeros((1, q + 1))).shape[1]], tau_s)
         self.drag = Output(drag_groups(q), tau_s)
 
     def fit(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> None:
@@ -179,7 +186,3 @@ class LiftDragGP:
             return mean
         return predict
 
-
-def _lift_groups(q: int) -> np.ndarray:
-    """The group of each trend_features column: -1 the constant, then alpha¹…⁴, u, alpha u, alpha² u, u_i u_j."""
-    return np.repeat(np.arange(-1, 5), (1, 4, q, q, q, q * (q + 1) // 2))

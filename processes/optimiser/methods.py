@@ -1,7 +1,8 @@
 """How the optimisation phase picks its samples and what it recommends: one small class per method.
 
 A method learns each measured sample (`add`: physical x, [CL, CD], the time of its average) and answers
-`propose(CLt, k)`, the next optimisation sample, and `recommend(CLt)`, the shape it hands over. Pure
+`propose(CLt, k)`, the next optimisation sample, `recommend(CLt)`, the shape it hands over, and
+`predict(X)`, its model's [CL, CD] at physical points (n, dim) (what rates the measured samples). Pure
 numpy: the optimiser process runs them on the rig, tools/bench_loop.py off-line on the plant.
 
 - "paper": Algorithm 1 as printed: the two RBF networks alone, CMA-ES on their mean (§III).
@@ -41,7 +42,7 @@ class Method(Protocol):
 
     def recommend(self, CLt: float) -> np.ndarray: ...
 
-    def predict(self, x: np.ndarray) -> np.ndarray: ...
+    def predict(self, X: np.ndarray) -> np.ndarray: ...
 
 
 class Networks:
@@ -63,14 +64,14 @@ class Networks:
             self.trainer.add(x, y)
 
     def propose(self, CLt: float, k: int) -> np.ndarray:
-        return search(physical_predict(self._model(), self.domain), CLt, self.domain, seed=self.seed * 1000 + k).x
+        return search(self.predict, CLt, self.domain, seed=self.seed * 1000 + k).x
 
     def recommend(self, CLt: float) -> np.ndarray:
-        return search(physical_predict(self._model(), self.domain), CLt, self.domain, seed=_recommend_rng(self.seed)).x
+        return search(self.predict, CLt, self.domain, seed=_recommend_rng(self.seed)).x
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """[CL, CD] the newest model predicts at physical x (dim,)."""
-        return physical_predict(self._model(), self.domain)(np.asarray(x, float)[None])[0]
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """(n, 2) [CL, CD] the newest model predicts at physical X (n, dim)."""
+        return physical_predict(self._model(), self.domain)(X)
 
 
 class GaussianProcess:
@@ -109,10 +110,10 @@ class GaussianProcess:
         self._fit()
         return search(self.model.lower_bound(0.0), CLt, self.domain, seed=_recommend_rng(self.seed)).x
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """[CL, CD] the GP's mean at physical x (dim,)."""
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """(n, 2) [CL, CD] the GP's mean at physical X (n, dim)."""
         self._fit()
-        return self.model.predict(np.asarray(x, float)[None])[0][0]
+        return self.model.predict(X)[0]
 
 
 def _recommend_rng(seed: int) -> np.random.Generator:
@@ -120,10 +121,11 @@ def _recommend_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng((seed, 1 << 20))
 
 
-def make(name: str, domain: Domain, seed: int = 0, **kwargs) -> Method:
-    """The method called `name` (METHODS)."""
+def make(name: str, domain: Domain, seed: int = 0, model: Callable[[], object] | None = None) -> Method:
+    """The method called `name` (METHODS); model: the newest onboard model, for the RBF methods (`Networks`;
+    None: they train their own)."""
     if name == "gp":
-        return GaussianProcess(domain, seed, **kwargs)
+        return GaussianProcess(domain, seed)
     if name in ("rbf", "paper"):
-        return Networks(domain, name, seed, **kwargs)
+        return Networks(domain, name, seed, model)
     raise ValueError(f"unknown method {name!r}: choose one of {', '.join(METHODS)}")

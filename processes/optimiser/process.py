@@ -10,7 +10,7 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 - wandering: space-filling pseudo-random (alpha, u) within the box and the TE limit;
 - optimisation: for each sample, once the trainer's model has learnt every sample so far, the matrix's
   method (methods.py, param `method`: "rbf" by default, "gp", "paper") proposes the next (alpha, u),
-  which is measured; at the end the method's recommendation goes to recommendation.json.
+  which is measured; at the end of the phase the method's recommendation goes to recommendations.jsonl.
 With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
 samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
 before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
@@ -120,8 +120,7 @@ class Optimiser(Process):
         self.eps = 0.0
         self.count = 0  # samples measured
         self.taught: set[int] = set()  # ids of the samples given to the trainer (and to the method)
-        self.method = make_method(p["method"], self.domain, p["seed"],
-                                  **({} if p["method"] == "gp" else {"model": lambda: self.model}))
+        self.method = make_method(p["method"], self.domain, p["seed"], model=lambda: self.model)
         self.samples: list[dict] = []
         self.drift = ZeroDrift(3)  # the balance's zero from wind-off zeros (matrix `zero`; none: no correction)
         self.since_zero = 0 if self.matrix.zero is None else self.matrix.zero.every  # the first is due at once
@@ -288,15 +287,16 @@ class Optimiser(Process):
             t = time.perf_counter()
             x = self.method.propose(phase.CLt, self.count)
             search_s = time.perf_counter() - t
-            CL, CD = (float(v) for v in self.method.predict(x))
+            CL, CD = (float(v) for v in self.method.predict(x[None])[0])
             self.write("opt.prediction", np.array([CL, CD]))
             if not self._sample(phase, x[0] - self.eps, x[1:], alpha_cmd=float(x[0]), prediction=(CL, CD),
                                 search_s=search_s):
                 return
         x = self.method.recommend(phase.CLt)
-        CL, CD = (float(v) for v in self.method.predict(x))
-        journal.dump(self.dir / "recommendation.json", {
-            "method": self.method.name, "CLt": phase.CLt, "alpha": float(x[0]), "u": x[1:].tolist(),
+        CL, CD = (float(v) for v in self.method.predict(x[None])[0])
+        journal.append(self.dir / "recommendations.jsonl", {  # a line per optimisation phase (one per CLt)
+            "phase_no": self.phase_no, "method": self.method.name, "CLt": phase.CLt, "alpha": float(x[0]),
+            "u": x[1:].tolist(),
             "z": self.domain.z(x).tolist(), "CL_hat": CL, "CD_hat": CD})
         self.say(f"{self.method.name} recommends alpha {x[0]:+.2f} deg, u [{', '.join(f'{v:+.2f}' for v in x[1:])}] mm "
                  f"at CLt {phase.CLt} (model: CL {CL:.4f}, CD {CD:.5f})")

@@ -42,12 +42,11 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
-from .offline import PAPER_MODEL, WIDTH, physical_predict, replay_training
+from .offline import HOLD_OUT, PAPER_MODEL, WIDTH, physical_predict, replay_training
 from .reduction import JigPolar, ZeroDrift, drag_reduction
 from .search import search
 
 PHASES = ("baseline", "wandering", "optimisation")  # the kinds of phase that measure samples
-VALIDATION_FRACTION = 0.25  # the paper's validation subset (§VI-D)
 CL_BAND = 0.015  # Fig. 13: the band about CLt drawn around the target
 # Paper Table II: final validation RMSE and NRMSE (%)
 PAPER_TABLE2 = {"CL": (0.0147, 2.34), "CD": (0.0026, 2.50), "L/D": (0.2818, 7.75)}
@@ -253,7 +252,7 @@ class Replay:
     val: np.ndarray
 
 
-def replay(run: Run, fraction: float = VALIDATION_FRACTION, seed: int = 0) -> Replay:
+def replay(run: Run, fraction: float = HOLD_OUT, seed: int = 0) -> Replay:
     """The training stream of a run replayed into `ReplayBuffer(capacity=n, seed=seed)`, split at fraction.
 
     The stream is every wandering and optimisation sample in order, with the sweep's points inside the
@@ -355,7 +354,7 @@ def held_out_model(final: OnboardModel, rep: Replay, domain: Domain, seed: int =
     """The offline replay of §VI-D: a model of the final one's kind trained, sample by sample, on rep's
     training fold only (the same fold: the buffer's keys depend on the arrival order only)."""
     kind = {"width": WIDTH} if final.trend is not None else PAPER_MODEL
-    model, _, _ = replay_training((rep.x, rep.y), domain, final.sizes, seed, VALIDATION_FRACTION, **kind)
+    model, _, _ = replay_training((rep.x, rep.y), domain, final.sizes, seed, HOLD_OUT, **kind)
     return model
 
 

@@ -3,8 +3,8 @@
 Each sample enters the replay buffer; from `min_samples` on, the two RBF networks train one iteration
 (25 epochs of Adagrad, mini-batch 32) on every sample it has: on the rig each sample costs tunnel
 time, so none is held out (validation_fraction 0; the report's Table II holds 25 % out in an offline
-replay, as the paper's §VI-D). The model goes out as a versioned blob `trainer.model` (blob.py: the model, the samples it
-has learnt and the domain it normalises over).
+replay, as the paper's §VI-D). The model goes out as a versioned blob `trainer.model` (blob.py: the
+model, the samples it has learnt and the domain it normalises over).
 
 Each sample carries its id (the optimiser's record number): an id learnt already is skipped, so a sample
 sent again (an optimiser resuming after a crash, or the stream's history served to a restarted trainer)
