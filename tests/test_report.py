@@ -14,11 +14,14 @@ from processes.optimiser.cost import J
 from processes.optimiser.domain import Domain
 from processes.optimiser.reduction import AREA_M2, JigPolar, coefficients, dynamic_pressure
 from processes.optimiser.offline import replay_training
-from processes.optimiser.report import PAPER_TABLE3, best_index, held_out_model, load_run, replay, write_report
+from processes.optimiser.methods import GaussianProcess
+from processes.optimiser.report import (PAPER_TABLE3, best_index, final_method, held_out_model, load_run, replay,
+                                        write_report)
 from processes.optimiser.search import search
 from processes.optimiser.wander import wander
 from processes.trainer.buffer import ReplayBuffer
 from processes.trainer.rbf import OnboardModel
+from processes.windtunnel.optimum import reference
 from processes.windtunnel.plant import Plant
 from tools.report import main as report_main
 
@@ -59,7 +62,8 @@ class Rig:
              "z_ref": z.tolist(), "psi": psi, "eps": eps, "alpha": psi + eps, "F": F.tolist(),
              "F_se": [0.005, 0.02, 0.003], "V": V, "rho": RHO, "q": Q, "CL": CL, "CD": CD, "CL_se": 0.002,
              "CD_se": 0.0003, "z_meas": (z + self.rng.normal(0.0, 0.1, 12)).tolist(), "prediction": prediction,
-             "model_version": version, "t": 1.7e9 + 2.0 * k, "duration_s": 1.9}
+             "model_version": version, "t": 1.7e9 + 2.0 * k, "duration_s": 1.9,
+             "t_average": 1.7e9 + 2.0 * k - 0.5}
         self.samples.append(s)
         if phase != "baseline":
             self.stream.append(np.r_[s["alpha"], u, CL, CD])
@@ -102,6 +106,10 @@ def make_run(d: Path) -> dict:
                                                      "slope": 0.09, "residual": 1e-9, "alpha0_theory": -6.246}))
     (d / "training.jsonl").write_text("".join(json.dumps(r) + "\n" for r in training))
     np.savez(d / "model.npz", **model.to_arrays())
+    res = search(lambda X: model.predict(domain.normalise(X)), 0.65, domain, seed=9)
+    (d / "recommendations.jsonl").write_text(json.dumps({
+        "phase_no": 3, "method": "rbf", "CLt": 0.65, "alpha": res.alpha, "u": res.u.tolist(),
+        "z": domain.z(res.x).tolist(), "CL_hat": res.CL, "CD_hat": res.CD}) + "\n")
     return {"samples": rig.samples, "points": points, "stream": np.array(rig.stream), "model": model,
             "domain": domain, "plant": rig.plant}
 
@@ -123,9 +131,11 @@ def report(template, tmp_path_factory) -> tuple[Path, dict]:
     d = Path(shutil.copytree(template[0], tmp_path_factory.mktemp("full") / "run"))
     truth = {"eps_true": EPS_TRUE, "optimum": {"0.65": {"CD": 0.06, "alpha": 1.0, "z": [0.0] * 12, "u": [0.0] * 5,
                                                         "CD_jig": 0.064, "reduction_pct": 6.25}},
-             "best_true": {"CL": 0.64, "CD": 0.061, "reduction_pct": 5.0}}
+             "best_true": {"CL": 0.64, "CD": 0.061, "reduction_pct": 5.0},
+             "recommended_true": {"0.65": {"CL": 0.651, "CD": 0.0605, "reduction_pct": 5.5, "CD_trimmed": 0.0606}},
+             "table3_true": {"0.65": {"CD_error_pct": 0.8}, "0.8": {"CD_error_pct": None}}}
     (d / "truth.json").write_text(json.dumps(truth))
-    return d, write_report(d, CLTS, seed=0)
+    return d, write_report(d, CLTS)
 
 
 def test_every_file_is_written(report):
@@ -225,6 +235,40 @@ def test_truth_section(report):
     assert row["ratio"] == pytest.approx(row["achieved_pct"] / 6.25)
     assert row["predicted_pct"] == summary["table3"]["0.65"]["reduction_pct"]
     assert t["best_true"]["ratio"] == pytest.approx(5.0 / 6.25) and t["best_true"]["CLt"] == 0.65
+    assert row["recommended_pct"] == 5.5 and row["recommended_ratio"] == pytest.approx(5.5 / 6.25)
+    assert t["table3_CD_error_pct"] == {"0.65": 0.8, "0.8": None}
+    md = (report[0] / "report.md").read_text()
+    assert "| 0.65 | 0.06000 | +1.00 | 6.2 | 5.50 | 0.88 |" in md and "n/a at 0.8" in md
+
+
+def test_the_recommendation_is_the_runs_answer(report, template):
+    d, summary = report
+    rec = json.loads((d / "recommendations.jsonl").read_text())
+    r = summary["recommended"]["0.65"]
+    assert summary["method"] == "rbf" and r["method"] == "rbf" and r["alpha"] == rec["alpha"]
+    assert r["reduction_pct"] == pytest.approx(100 * (1 - rec["CD_hat"] / float(JigPolar.fit([p['CL'] for p in template[1]['points']], [p['CD'] for p in template[1]['points']])(0.65))))
+    md = (d / "report.md").read_text()
+    assert "## Recommended shape (the run's answer)" in md and f"| 0.65 | rbf | {rec['alpha']:+.2f} |" in md
+
+
+def test_a_gp_run_is_reported_with_its_own_model(run_dir, template):
+    """Table III and the best sample's rating come from the run's method: "gp", fitted to the stream."""
+    info = json.loads((run_dir / "run.json").read_text())
+    (run_dir / "run.json").write_text(json.dumps({**info, "method": "gp", "seed": 3}))
+    run = load_run(run_dir)
+    method = final_method(run)
+    assert isinstance(method, GaussianProcess) and len(method.x) == len(replay(run).x) == len(template[1]["stream"])
+    summary = write_report(run_dir, CLts=(0.5, 0.65))
+    assert summary["method"] == "gp"
+    for key in ("0.5", "0.65"):
+        x = method.recommend(float(key))
+        assert summary["table3"][key]["alpha"] == pytest.approx(x[0], abs=1e-6) and summary["table3"][key]["feasible"]
+    opt = [s for s in template[1]["samples"] if s["phase"] == "optimisation"]
+    assert summary["best"]["0.65"]["i"] == opt[best_index(opt, 0.65, method.predict)]["i"]
+    info["method"] = "simplex"
+    (run_dir / "run.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"run.json: method 'simplex' is not one of gp, rbf, paper"):
+        load_run(run_dir)
 
 
 def test_missing_files_say_not_run(run_dir):
@@ -259,6 +303,8 @@ def test_model_without_optimisation(run_dir):
      r"training.jsonl line 1: 'rmse_val' must be"),
     ("run.json", lambda t: t.replace('"q": 5', '"q": 0'), r"run.json: bad domain"),
     ("model.npz", None, r"model.npz: not a saved OnboardModel"),
+    ("recommendations.jsonl", lambda t: t.replace('"CD_hat"', '"CDhat"'),
+     r"recommendations.jsonl line 1: missing key 'CD_hat'"),
 ])
 def test_malformed_files_name_the_file(run_dir, name, corrupt, message):
     path = run_dir / name
@@ -276,3 +322,21 @@ def test_cli(run_dir, capsys):
     assert list(summary["table3"]) == ["0.5", "0.65"]
     assert report_main([str(run_dir / "nowhere")]) == 2
     assert "not a run directory" in capsys.readouterr().err
+
+
+def test_compare_truth_scores_the_recommendation_and_table3(run_dir, template):
+    from tools.compare_truth import truth
+
+    plant, domain = template[1]["plant"], template[1]["domain"]
+    t = truth(run_dir, plant, EPS_TRUE)
+    rec = json.loads((run_dir / "recommendations.jsonl").read_text())
+    a = plant.evaluate(rec["alpha"] - EPS_HAT + EPS_TRUE, np.array(rec["z"]), V, RHO)  # the table at alpha − eps
+    r = t["recommended_true"]["0.65"]
+    assert (r["CL"], r["CD"]) == pytest.approx((a.CL, a.CD))
+    jig = plant.trim(a.CL, np.zeros(len(plant.y_act)), V, RHO)
+    assert r["reduction_pct"] == pytest.approx(100 * (1 - a.CD / jig.CD))
+    assert set(t["table3_true"]) == {"0.35", "0.5", "0.65", "0.8"} and set(t["optimum"]) == {"0.65"}
+    table3 = write_report(run_dir)["table3"]["0.5"]  # the same final model, the same Table III
+    trimmed = plant.trim(0.5, np.array(table3["z"]), V, RHO, alpha0=table3["alpha"])
+    ref = reference(plant, 0.5, domain.z_max, V, RHO)
+    assert t["table3_true"]["0.5"]["CD_error_pct"] == pytest.approx(100 * (trimmed.CD / ref["CD_opt"] - 1), abs=1e-6)

@@ -201,18 +201,17 @@ def write_run(path: Path, x: np.ndarray, y: np.ndarray, phases: list[str], domai
     (path / "baseline.json").write_text(json.dumps({"eps": eps, "points": points}) + "\n")
 
 
-def against_truth(optima: list[dict], domain: Domain, preset: str, V: float, rho: float,
+def against_truth(optima: list[dict], domain: Domain, plant: Plant, V: float, rho: float,
                   references: dict[float, dict] | None = None) -> None:
     """Add the plant's true optimum at each CLt and the true CD of each predicted shape to `optima`.
 
-    references: the true optima at this preset, V and rho already found, by CLt (optimum.reference's
+    references: the true optima of this plant at V and rho already found, by CLt (optimum.reference's
     dicts); those it finds are added, so that a caller comparing many predictions searches each CLt once."""
-    plant = Plant(preset=preset)
     references = {} if references is None else references
     for o in optima:
         ref = references.get(o["CLt"])
         if ref is None:
-            say(f"true optimum at CLt {o['CLt']:.2f} ({preset})")
+            say(f"true optimum at CLt {o['CLt']:.2f}")
             ref = references[o["CLt"]] = reference(plant, o["CLt"], domain.z_max, V, rho)
         z = np.array(o["z"])
         o["truth"] = {"CD_opt": ref["CD_opt"], "alpha_opt": ref["alpha"], "u_opt": ref["u"], "CD_jig": ref["CD_jig"],
@@ -275,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     optima = predict_optima(model, src.domain, args.CLt, args.seed)
     preset = args.preset or (DEFAULT_PRESET if args.truth else None)
     if preset is not None:
-        against_truth(optima, src.domain, preset, V, rho)
+        against_truth(optima, src.domain, Plant(preset=preset), V, rho)
     report = {"source": str(args.source), "ideal": args.ideal, "samples": len(src.x), "counts": src.counts,
               "sizes": args.sizes,
               "seed": args.seed, "validation_fraction": args.validation, "final": last, "nrmse_val_pct": nrmse,

@@ -1,16 +1,22 @@
 """The run report (paper §VI): Figs. 12, 13, 14, 16, 17 and Tables II, III from a run directory `runs/<id>/`.
 
 `load_run` reads and checks the record the optimiser process writes (run.json, samples.jsonl,
-baseline.json, misalignment.json, training.jsonl, model.npz, and the simulated rig's truth.json); every
+baseline.json, misalignment.json, training.jsonl, model.npz, recommendations.jsonl, and the simulated
+rig's truth.json); every
 file but run.json may be missing (that part of the report says "not run"), and a malformed one raises
 ValueError naming the file and the problem. `write_report` writes report.md, summary.json and the PNGs.
 Choices:
 - The baseline is the jig polar fitted to baseline.json (the sweep reduced with the final eps, §VI-A);
   drag reductions are 1 − CD/CD_jig(CL) at the same CL (DESIGN §4) and the L/D gain at the same CL is
   CD_jig(CL)/CD − 1.
+- The run's answer is the recommended shape of each optimisation phase (recommendations.jsonl: the
+  run's optimisation method on its final model, methods.py).
+- The final model is the run's method (run.json's `method`, "rbf" for runs from before it was kept)
+  given the training stream again (`final_method`): for "rbf" and "paper" that is model.npz itself, the
+  trainer's; "gp" is fitted anew to the stream and its times.
 - The best measured sample of a CLt is the one of lowest eq. 3 cost J(CL, CD, CLt), the criterion the
-  optimiser minimises: it weighs L/D against the miss of the target as the paper's choice of its
-  iteration 12 (CL 0.642 at CLt 0.65, §VI-C) does.
+  optimiser minimises, as the final model rates the measured points: it weighs L/D against the miss of
+  the target as the paper's choice of its iteration 12 (CL 0.642 at CLt 0.65, §VI-C) does.
 - Table II is the paper's offline replay (§VI-D): the training stream (the process sends each wandering
   and optimisation sample when measured, and the sweep's points inside the domain, reduced with eps,
   when the misalignment phase runs) replayed through a `Trainer` of the final model's kind (its sizes,
@@ -18,7 +24,7 @@ Choices:
   trainer learnt every sample, so the final model itself has no validation fold. The fold keys depend
   on the arrival order only (`replay`). Non-finite samples are left out (the buffer refuses them).
   NRMSE = RMSE / (max − min of the validation targets) (§VI-D).
-- Table III searches the final model (`search`) at each CLt and compares with the jig polar at CLt.
+- Table III is the final model's recommendation at each CLt, compared with the jig polar at CLt.
 """
 
 from __future__ import annotations
@@ -42,9 +48,9 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
-from .offline import HOLD_OUT, PAPER_MODEL, WIDTH, physical_predict, replay_training
+from .methods import METHODS, Method, make
+from .offline import HOLD_OUT, PAPER_MODEL, WIDTH, replay_training
 from .reduction import JigPolar, ZeroDrift, drag_reduction
-from .search import search
 
 PHASES = ("baseline", "wandering", "optimisation")  # the kinds of phase that measure samples
 CL_BAND = 0.015  # Fig. 13: the band about CLt drawn around the target
@@ -56,6 +62,7 @@ PAPER_TABLE3 = {0.35: (0.02762, 12.67, -2.50, 19.8), 0.50: (0.04188, 11.94, -1.0
 # Paper §VI-C: the best measured sample at CLt 0.65 (iteration 12): CL, L/D, CD reduction %
 PAPER_BEST = {0.65: (0.642, 10.015, 7.8)}
 DPI = 110
+TABLE3_CLTS = (0.35, 0.50, 0.65, 0.80)
 
 
 # --- reading and checking the record
@@ -131,6 +138,12 @@ TRAINING_SCHEMA = {"version": INT, "rmse_train": _vec(2, True), "rmse_val": _vec
 ZERO_SCHEMA = {"t": NUM, "F": _vec(3), "F_se": _vec(3), "before_sample": INT}
 OPTIMUM_SCHEMA = {"CD": NUM, "alpha": NUM, "CD_jig": NUM, "reduction_pct": NUM}  # and u (q numbers)
 BEST_TRUE_SCHEMA = {"CL": NUM, "CD": NUM, "reduction_pct": NUM}
+RECOMMENDED_TRUE_SCHEMA = BEST_TRUE_SCHEMA | {"CD_trimmed": _nullable(NUM)}
+
+
+def _recommendation_schema(q: int) -> dict[str, Check]:
+    return {"method": STR, "CLt": NUM, "alpha": NUM, "u": _vec(q), "z": _vec(N_ACTUATORS), "CL_hat": NUM,
+            "CD_hat": NUM}
 
 
 def _sample_schema(q: int) -> dict[str, Check]:
@@ -157,6 +170,12 @@ class Run:
     zeros: list[dict]  # zeros.jsonl: the balance's wind-off zeros
     model: OnboardModel | None
     truth: dict | None
+    recommendations: list[dict]  # recommendations.jsonl: per optimisation phase, the shape handed over
+
+    @property
+    def method(self) -> str:
+        """The run's optimisation method (methods.py)."""
+        return self.info.get("method", "rbf")
 
 
 def load_run(run_dir: str | Path) -> Run:
@@ -187,10 +206,13 @@ def load_run(run_dir: str | Path) -> Run:
     misalignment = _read_json(d / "misalignment.json")
     if misalignment is not None:
         _check(misalignment, MISALIGNMENT_SCHEMA, str(d / "misalignment.json"))
+    if info.get("method", "rbf") not in METHODS:
+        raise ValueError(f"{d / 'run.json'}: method {info['method']!r} is not one of {', '.join(METHODS)}")
     training = _read_jsonl(d / "training.jsonl", TRAINING_SCHEMA)
     zeros = _read_jsonl(d / "zeros.jsonl", ZERO_SCHEMA)
+    recommendations = _read_jsonl(d / "recommendations.jsonl", _recommendation_schema(domain.q))
     return Run(d, info, domain, phases, samples, counts, baseline_at, baseline, misalignment, training, zeros,
-               _load_model(d / "model.npz", domain), _load_truth(d / "truth.json", domain))
+               _load_model(d / "model.npz", domain), _load_truth(d / "truth.json", domain), recommendations)
 
 
 def _assign(phases: Sequence[Phase], samples: list[dict], where: Path) -> tuple[tuple[int, ...], int | None]:
@@ -237,6 +259,10 @@ def _load_truth(path: Path, domain: Domain) -> dict | None:
         _check(opt, OPTIMUM_SCHEMA | {"u": _vec(domain.q)}, f"{path}: optimum {key}")
     if truth["best_true"] is not None:
         _check(truth["best_true"], BEST_TRUE_SCHEMA, f"{path}: best_true")
+    for key, r in truth.get("recommended_true", {}).items():
+        _check(r, RECOMMENDED_TRUE_SCHEMA, f"{path}: recommended_true {key}")
+    for key, r in truth.get("table3_true", {}).items():
+        _check(r, {"CD_error_pct": _nullable(NUM)}, f"{path}: table3_true {key}")
     return truth
 
 
@@ -248,6 +274,7 @@ class Replay:
 
     x: np.ndarray  # (n, dim) physical (alpha deg, u mm)
     y: np.ndarray  # (n, 2) measured CL, CD
+    t: np.ndarray  # (n,) s: the middle of each sample's average (NaN where the record has none)
     train: np.ndarray  # indices into x, y
     val: np.ndarray
 
@@ -258,20 +285,41 @@ def replay(run: Run, fraction: float = HOLD_OUT, seed: int = 0) -> Replay:
     The stream is every wandering and optimisation sample in order, with the sweep's points inside the
     domain (baseline.json, reduced with eps) where the misalignment phase ran (the optimiser process's
     order); non-finite samples are left out."""
-    rows = []
+    rows, times = [], []
+    sweep = [s.get("t_average", math.nan) for s in run.samples if s["phase"] == "baseline"]
     for k, s in enumerate(run.samples + [None]):  # None: the sweep may be taught after the last sample
         if k == run.baseline_at and run.baseline is not None:
-            rows += [np.r_[p["alpha"], np.zeros(run.domain.q), p["CL"], p["CD"]] for p in run.baseline["points"]
-                     if run.domain.alpha[0] <= p["alpha"] <= run.domain.alpha[1]]
+            for p, t in zip(run.baseline["points"], sweep + [math.nan] * len(run.baseline["points"])):
+                if run.domain.alpha[0] <= p["alpha"] <= run.domain.alpha[1]:
+                    rows.append(np.r_[p["alpha"], np.zeros(run.domain.q), p["CL"], p["CD"]])
+                    times.append(t)
         if s is not None and s["phase"] != "baseline":
             rows.append(np.r_[s["alpha"], s["u_cmd"], s["CL"], s["CD"]])
-    data = np.array([r for r in rows if np.all(np.isfinite(r))]).reshape(-1, run.domain.dim + 2)
+            times.append(s.get("t_average", math.nan))
+    keep = [k for k, r in enumerate(rows) if np.all(np.isfinite(r))]
+    data = np.array([rows[k] for k in keep]).reshape(-1, run.domain.dim + 2)
     # capacity >= the buffer's 10 neighbours; nothing is replaced, and the keys depend on the order only
     buffer = ReplayBuffer(max(len(data), 10), run.domain.dim, 2, seed=seed)
     for r in data:
         buffer.add(r[:-2], r[-2:])
     train, val = buffer.split(fraction)
-    return Replay(data[:, :-2], data[:, -2:], train, val)
+    return Replay(data[:, :-2], data[:, -2:], np.array([times[k] for k in keep], float), train, val)
+
+
+def final_method(run: Run, rep: Replay | None = None) -> Method | None:
+    """The run's method (`Run.method`) on its final model: "rbf" and "paper" on model.npz (None without
+    it), "gp" fitted to the training stream `rep` (default: `replay(run)`) at its times (None without
+    samples, or where the record has no times)."""
+    if run.method != "gp":
+        return None if run.model is None else make(run.method, run.domain, int(run.info.get("seed", 0)),
+                                                   model=lambda: run.model)
+    rep = replay(run) if rep is None else rep
+    if len(rep.x) == 0 or not np.all(np.isfinite(rep.t)):
+        return None
+    method = make("gp", run.domain, int(run.info.get("seed", 0)))
+    for x, y, t in zip(rep.x, rep.y, rep.t):
+        method.add(x, y, float(t))
+    return method
 
 
 # --- the numbers
@@ -328,8 +376,9 @@ def _points(samples: Sequence[dict]) -> np.ndarray:
 
 
 def final_predict(run: Run) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The run's final model as `best_index` rates samples with it (None without model.npz)."""
-    return None if run.model is None else physical_predict(run.model, run.domain)
+    """The run's final model as `best_index` rates samples with it (`final_method`; None without one)."""
+    method = final_method(run)
+    return None if method is None else method.predict
 
 
 def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
@@ -379,25 +428,36 @@ def _table2(final: OnboardModel, rep: Replay, domain: Domain) -> dict | None:
     return out
 
 
-def _table3(model: OnboardModel, domain: Domain, polar: JigPolar | None, CLts: Sequence[float],
-            seed: int) -> dict[str, dict]:
-    """Paper Table III: the model's optimum at each CLt (search), its L/D, alpha and CD reduction at CLt."""
+def _table3(method: Method, domain: Domain, polar: JigPolar | None, CLts: Sequence[float]) -> dict[str, dict]:
+    """Paper Table III: the final model's recommendation at each CLt, its L/D, alpha and CD reduction at CLt."""
     out = {}
     for CLt in CLts:
-        r = search(physical_predict(model, domain), float(CLt), domain, seed=seed)
+        x = method.recommend(float(CLt))
+        CL, CD = (float(v) for v in method.predict(x[None])[0])
         paper = PAPER_TABLE3.get(round(float(CLt), 6))
-        out[_key(CLt)] = {"CLt": float(CLt), "CL": r.CL, "CD": r.CD, "LD": float(np.divide(r.CL, r.CD)),
-                          "alpha": r.alpha, "u": r.u.tolist(), "z": domain.z(r.x).tolist(),
+        out[_key(CLt)] = {"CLt": float(CLt), "CL": CL, "CD": CD, "LD": float(np.divide(CL, CD)),
+                          "alpha": float(x[0]), "u": x[1:].tolist(), "z": domain.z(x).tolist(),
                           "CD_jig": float(_jig(polar, CLt)),
-                          "reduction_pct": _pct(drag_reduction(CLt, r.CD, polar)) if polar else math.nan,
-                          "feasible": r.feasible, "stop": r.stop,
+                          "reduction_pct": _pct(drag_reduction(CLt, CD, polar)) if polar else math.nan,
+                          "feasible": bool(domain.feasible(x)),
                           "paper": None if paper is None else dict(zip(("CD", "LD", "alpha", "reduction_pct"),
                                                                         paper, strict=True))}
     return out
 
 
+def _recommended(run: Run, polar: JigPolar | None) -> dict[str, dict]:
+    """Per CLt, the run's answer (the last recommendation for it), with the model's CD reduction at CLt."""
+    out = {}
+    for r in run.recommendations:
+        out[_key(r["CLt"])] = {**{k: r[k] for k in ("method", "CLt", "alpha", "u", "z", "CL_hat", "CD_hat")},
+                               "reduction_pct": (_pct(drag_reduction(r["CLt"], r["CD_hat"], polar)) if polar
+                                                 else math.nan)}
+    return out
+
+
 def _truth(run: Run, best: dict[str, dict], table3: dict[str, dict] | None, eps: float | None) -> dict | None:
-    """The run against the simulated plant's truth: eps error, true optimum vs achieved and predicted."""
+    """The run against the simulated plant's truth: eps error, the true optimum against the recommended
+    shape's and the best measured sample's true reductions, and Table III's shapes' true CD."""
     t = run.truth
     if t is None:
         return None
@@ -405,12 +465,18 @@ def _truth(run: Run, best: dict[str, dict], table3: dict[str, dict] | None, eps:
     for key, opt in t["optimum"].items():
         k = _key(float(key))
         b, p = best.get(k), (table3 or {}).get(k)
+        rec = t.get("recommended_true", {}).get(k)
         achieved = b["reduction_pct"] if b else math.nan
+        recommended = rec["reduction_pct"] if rec else math.nan
         rows[k] = {"CD": opt["CD"], "alpha": opt["alpha"], "CD_jig": opt["CD_jig"],
                    "reduction_pct": opt["reduction_pct"], "u": opt["u"],
+                   "recommended_pct": recommended,
+                   "recommended_ratio": float(np.divide(recommended, opt["reduction_pct"])),
+                   "recommended_CL": rec["CL"] if rec else math.nan,
                    "achieved_pct": achieved, "ratio": float(np.divide(achieved, opt["reduction_pct"])),
                    "predicted_pct": p["reduction_pct"] if p else math.nan,
                    "predicted_alpha": p["alpha"] if p else math.nan}
+    table3_true = {k: r["CD_error_pct"] for k, r in t.get("table3_true", {}).items()}
     best_true = None
     if t["best_true"] is not None:
         bt = dict(t["best_true"])
@@ -420,7 +486,7 @@ def _truth(run: Run, best: dict[str, dict], table3: dict[str, dict] | None, eps:
                        else float(np.divide(bt["reduction_pct"], t["optimum"][near]["reduction_pct"])))
         best_true = bt
     return {"eps_true": t["eps_true"], "eps": eps, "eps_error": math.nan if eps is None else eps - t["eps_true"],
-            "optimum": rows, "best_true": best_true}
+            "optimum": rows, "best_true": best_true, "table3_CD_error_pct": table3_true}
 
 
 # --- the figures
@@ -506,9 +572,10 @@ def _shape_axes(ax, domain: Domain) -> None:
     ax.grid(alpha=0.3)
 
 
-def _fig14(run: Run, best: dict[str, dict], groups: dict[float, list[dict]], truth: dict | None,
-           path: Path) -> str:
-    """Fig. 14: the best measured sample's shape per CLt: z(y) from u, z_ref and the measured z."""
+def _fig14(run: Run, best: dict[str, dict], groups: dict[float, list[dict]], recommended: dict[str, dict],
+           truth: dict | None, path: Path) -> str:
+    """Fig. 14: the best measured sample's shape per CLt: z(y) from u, z_ref and the measured z; the
+    recommended shape and the plant's true optimum where known."""
     fig = Figure(figsize=(7.5, 3.8 * len(best)), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(best), 1, squeeze=False)[:, 0])
     y, ys = np.linspace(0.0, SPAN_M, 300), actuator_y()
@@ -518,6 +585,10 @@ def _fig14(run: Run, best: dict[str, dict], groups: dict[float, list[dict]], tru
         ax.plot(ys, s["z_ref"], "o", c="tab:blue", mfc="none", label="$z_{ref}$ at the actuators")
         if s["z_meas"] is not None:
             ax.plot(ys, s["z_meas"], "x", c="tab:red", ms=8, label="measured z (vision)")
+        rec = recommended.get(key)
+        if rec is not None:
+            ax.plot(y, z_of_u(np.array(rec["u"]), y), c="tab:green", ls="--",
+                    label=f"recommended ({rec['method']}): α {rec['alpha']:+.2f}°")
         opt = (truth or {}).get("optimum", {}).get(key)
         if opt is not None:
             ax.plot(y, z_of_u(np.array(opt["u"]), y), c="k", ls=":", label="the plant's true optimum")
@@ -639,26 +710,27 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def write_report(run_dir: str | Path, CLts: Sequence[float] = (0.35, 0.50, 0.65, 0.80), seed: int = 0) -> dict:
+def write_report(run_dir: str | Path, CLts: Sequence[float] = TABLE3_CLTS) -> dict:
     """Write report.md, summary.json and the figures (§VI) into run_dir; returns the summary.
 
-    CLts: the targets of Table III / Fig. 17 (searched on the final model with `seed`)."""
+    CLts: the targets of Table III / Fig. 17 (the final model's recommendation at each)."""
     run = load_run(run_dir)
     d = run.dir
     polar = _polar(run)
     groups = _optimisation(run)
-    best = _best(groups, polar, final_predict(run))
+    rep = replay(run)
+    method = final_method(run, rep)
+    best = _best(groups, polar, None if method is None else method.predict)
+    recommended = _recommended(run, polar)
     eps = run.misalignment["eps"] if run.misalignment else (run.baseline["eps"] if run.baseline else None)
-    table2 = table3 = None
-    if run.model is not None:
-        table2 = _table2(run.model, replay(run), run.domain)
-        table3 = _table3(run.model, run.domain, polar, CLts, seed)
+    table2 = None if run.model is None else _table2(run.model, rep, run.domain)
+    table3 = None if method is None else _table3(method, run.domain, polar, CLts)
     truth = _truth(run, best, table3, eps)
     figures: list[str] = []
     for name, ready, draw in (
             ("fig12_polar.png", polar is not None, lambda p: _fig12(run, polar, table3, p)),
             ("fig13_iterations.png", bool(groups), lambda p: _fig13(groups, polar, p)),
-            ("fig14_best_shape.png", bool(best), lambda p: _fig14(run, best, groups, truth, p)),
+            ("fig14_best_shape.png", bool(best), lambda p: _fig14(run, best, groups, recommended, truth, p)),
             ("fig16_rmse.png", bool(run.training), lambda p: _fig16(run.training, p)),
             ("fig_zero_drift.png", bool(run.zeros), lambda p: _fig_zero(run.zeros, run.samples, p)),
             ("fig17_predicted_shapes.png", bool(table3), lambda p: _fig17(table3, run.domain, truth, p))):
@@ -672,7 +744,8 @@ def write_report(run_dir: str | Path, CLts: Sequence[float] = (0.35, 0.50, 0.65,
         "eps": eps, "misalignment": run.misalignment, "zeros": _zero_summary(run.zeros),
         "polar": None if polar is None else {"degree": polar.degree, "rms": polar.rms, "CL_range": polar.CL_range,
                                              "points": len(run.baseline["points"])},
-        "best": best, "table2": table2, "table3": table3, "truth": truth, "figures": figures})
+        "method": run.method, "recommended": recommended, "best": best, "table2": table2, "table3": table3,
+        "truth": truth, "figures": figures})
     (d / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     (d / "report.md").write_text(_markdown(run, summary, figures))
     return summary
@@ -737,6 +810,18 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
                       f"{_f(b['CL_model'], '.4f')}, {_f(b['CD_model'], '.5f')} | {ref} |")
         md += ["", "![Fig. 13: optimisation iterations](fig13_iterations.png)", "",
                "![Fig. 14: best measured shape](fig14_best_shape.png)"]
+    md += ["", "## Recommended shape (the run's answer)", ""]
+    if not s["recommended"]:
+        md.append("none (no optimisation phase finished: no recommendations.jsonl)")
+    else:
+        md += [(f"At the end of each optimisation phase the run's method ({s['method']}, methods.py) recommends "
+                "the optimum of its final model; the model's CL and CD there, and its CD reduction against "
+                "the jig polar at CLt."), "",
+               "| CLt | method | alpha [deg] | z at the actuators [mm] | model CL | model CD | CD reduction [%] |",
+               "|---|---|---|---|---|---|---|"]
+        for key, r in s["recommended"].items():
+            md.append(f"| {key} | {r['method']} | {r['alpha']:+.2f} | {', '.join(f'{v:+.2f}' for v in r['z'])} | "
+                      f"{r['CL_hat']:.4f} | {r['CD_hat']:.5f} | {_f(r['reduction_pct'], '.1f')} |")
     md += ["", "## Onboard model (Fig. 16, Table II)", ""]
     if "fig16_rmse.png" in figures:
         md += ["![Fig. 16: training and validation RMSE](fig16_rmse.png)", ""]
@@ -763,7 +848,7 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
     if t3 is None:
         md.append("not run (no model.npz)")
     else:
-        md += [("Table III: the final model's optimum at each CLt (CMA-ES + polish on the model); CD reduction "
+        md += [(f"Table III: the final model's recommendation at each CLt ({s['method']}); CD reduction "
                 "against the jig polar at CLt. Paper values in parentheses."), "",
                "| CLt | CL (pred.) | CD | L/D | alpha [deg] | CD reduction [%] |", "|---|---|---|---|---|---|"]
         for key, r in t3.items():
@@ -776,13 +861,26 @@ def _markdown(run: Run, s: dict, figures: list[str]) -> str:
         md += ["", "## Against the plant's truth (simulated rig)", "",
                (f"eps: estimated {_f(tr['eps'], '+.4f')}°, true {tr['eps_true']:+.4f}°, error "
                 f"{_f(tr['eps_error'], '+.4f')}°."), "",
-               ("| CLt | true optimum CD | alpha [deg] | true reduction [%] | achieved (best measured) [%] | "
-                "achieved / true | predicted (Table III) [%] | predicted alpha [deg] |"),
-               "|---|---|---|---|---|---|---|---|"]
+               ("| CLt | true optimum CD | alpha [deg] | true reduction [%] | recommended: true reduction [%] | "
+                "recommended / true | best measured, its reading [%] | reading / true | predicted (Table III) [%] | "
+                "Table III shape's true CD above the optimum's [%] |"),
+               "|---|---|---|---|---|---|---|---|---|---|"]
         for key, r in tr["optimum"].items():
             md.append(f"| {key} | {_f(r['CD'], '.5f')} | {_f(r['alpha'], '+.2f')} | {_f(r['reduction_pct'], '.1f')} | "
+                      f"{_f(r['recommended_pct'], '.2f')} | {_f(r['recommended_ratio'], '.2f')} | "
                       f"{_f(r['achieved_pct'], '.1f')} | {_f(r['ratio'], '.2f')} | {_f(r['predicted_pct'], '.1f')} | "
-                      f"{_f(r['predicted_alpha'], '+.2f')} |")
+                      f"{_f(tr['table3_CD_error_pct'].get(key), '.2f')} |")
+        md += ["", ("Recommended: the plant at the recommended shape and alpha (as the table would be set: "
+                    "alpha − eps + eps_true), against the true jig wing at the same CL; best measured: the "
+                    "same at the best measured sample's true angle; Table III's shapes are trimmed to CLt "
+                    "on the plant.")]
+        extra = [k for k in tr["table3_CD_error_pct"] if k not in tr["optimum"]]
+        if extra:
+            md += ["", "Table III's other shapes, trimmed to their CLt on the plant: true CD above the "
+                   "plant's optimum " + ", ".join(f"{_f(tr['table3_CD_error_pct'][k], '.2f')}"
+                                                   + (" %" if tr['table3_CD_error_pct'][k] is not None else "")
+                                                   + f" at {k}" for k in extra)
+                   + "."]
         bt = tr["best_true"]
         if bt is not None:
             md += ["", f"The plant's truth at the best measured sample: CL {bt['CL']:.4f}, CD {bt['CD']:.5f}, drag "
