@@ -86,10 +86,10 @@ def test_a_tiny_matrix_runs_through_the_processes_and_reports(up, tmp_path):
         # the shape is realised, up to an end station that a steep shape drives to its servo's 25°
         assert s["z_meas"] is not None and np.median(np.abs(np.subtract(s["z_meas"], s["z_ref"]))) < 0.2
     opt = samples[-2:]
-    assert all(s["prediction"] is not None and s["model_version"] is not None for s in opt)
+    assert all(s["prediction"] is not None for s in opt)  # gp proposes on its own model, not the trainer's
     assert all(abs(s["CL"] - 0.5) < 0.3 for s in opt)  # a model of 14 samples aims roughly
     (rec,) = [json.loads(line) for line in (run / "recommendations.jsonl").read_text().splitlines()]
-    assert rec["method"] == "rbf" and rec["CLt"] == 0.5 and np.max(np.abs(rec["z"])) <= 10.0 + 1e-9
+    assert rec["method"] == "gp" and rec["CLt"] == 0.5 and np.max(np.abs(rec["z"])) <= 10.0 + 1e-9
     training = [json.loads(line) for line in (run / "training.jsonl").read_text().splitlines()]
     taught = sum(-6.0 <= s["psi"] + eps <= 8.0 for s in samples[:6]) + 8 + 2  # the sweep inside the domain
     assert training and training[-1]["trained_on"] == taught  # the final model has learnt every sample

@@ -75,7 +75,7 @@ def test_the_gp_method_finds_a_known_constrained_optimum_in_eighteen_samples():
 
 
 def test_the_method_is_chosen_by_name():
-    assert DEFAULT == "rbf" and Optimiser.params["method"] == DEFAULT
+    assert DEFAULT == "gp" and Optimiser.params["method"] == DEFAULT
     assert set(METHODS) == {"gp", "rbf", "paper"}
     assert make("gp", Domain()).name == "gp" and make("paper", Domain()).name == "paper"
     with pytest.raises(ValueError, match="unknown method 'cmaes': choose one of gp, rbf, paper"):
@@ -102,3 +102,9 @@ def test_bench_loop_runs_every_method_on_the_same_protocol(tmp_path, capsys):
     for name in ("gp", "rbf", "gpbo"):
         rec = out["per_seed"][name]["1"]["recommended"]
         assert np.isfinite(rec["of_optimum_pct"]) and -6.0 <= rec["alpha"] <= 8.0
+    assert main(["--markdown", "--matrix", str(matrix), "--seeds", "1", "2", "--workers", "1", "--methods", "rbf"]) == 0
+    md = capsys.readouterr().out
+    assert md.startswith(f"`python tools/bench_loop.py --matrix {matrix} --seeds $(seq 1 2) --workers 1 --methods rbf --markdown`")
+    assert "Matrix tiny, preset physical, seeds 1–2, the balance's noise in time" in md
+    (row,) = [ln for ln in md.splitlines() if ln.startswith("| rbf |")]
+    assert len(row.split("|")) == 9

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A test matrix's protocol off-line against the plant: how close each optimisation method gets.
 
-    python tools/bench_loop.py [--json] [--matrix matrices/quick.yaml] [--methods gp rbf paper gpbo]
+    python tools/bench_loop.py [--json | --markdown] [--matrix matrices/quick.yaml] [--methods gp rbf paper gpbo]
                                [--seeds 1 2 3] [--preset physical] [--offline 0.35 0.5 0.65 0.8]
 
 No rig and no bus. The plant (processes/windtunnel/plant.py, V 15 m/s, rho 1.225) is measured through
@@ -18,7 +18,8 @@ time, one wandering design. Reported per method and seed: the true drag reductio
 shape (the method's `recommend` on its final model), of the measured optimisation sample the method's
 final model rates best, and of the last, each as a share of the plant's true optimum reduction at the
 CLt, with the true |CL − CLt|; with --offline, the recommended shape at each CLT trimmed to it, % above
-the plant's optimum CD (Table III). One JSON object; progress on stderr.
+the plant's optimum CD (Table III). One JSON object (--markdown: its summary as the table of
+docs/results.md); progress on stderr.
 """
 
 from __future__ import annotations
@@ -144,6 +145,7 @@ class GPBO:
     `predict` is its final models' means (fitted at each call: the bench asks once)."""
 
     name = PEER
+    uses_trainer = False
     CANDIDATES = 4000
     PENALTY = 30.0
 
@@ -244,19 +246,20 @@ def run_method(name: str, seed: int, a: argparse.Namespace, matrix: Matrix, opti
                     continue
                 samples.append({"alpha": float(x[0]), "u_cmd": x[1:].tolist(), "true": m[1]})
                 method.add(x, m[0], m[2])
-    out: dict = {"search_s_median": round(float(np.median(t_search)), 3)}
+    out: dict = {"search_s_median": round(float(np.median(t_search)), 3), "tunnel_s": round(rig.balance.t, 1)}
     x_rec = method.recommend(CLt)
     out["recommended"] = _score(plant, rig.truth(x_rec), CLt, optimum)
     out["recommended"]["alpha"] = round(float(x_rec[0]), 3)
-    # the optimisation sample the final model rates best, as the report rates them
-    out["best"] = _score(plant, samples[best_index(samples, CLt, method.predict)]["true"], CLt, optimum)
-    out["last"] = _score(plant, samples[-1]["true"], CLt, optimum)
+    # the optimisation sample the final model rates best, as the report rates them (none: every one stalled)
+    out["best"] = _score(plant, samples[best_index(samples, CLt, method.predict)]["true"] if samples else None,
+                         CLt, optimum)
+    out["last"] = _score(plant, samples[-1]["true"] if samples else None, CLt, optimum)
     if a.offline:
         optima = []
         for c in a.offline:
             x = x_rec if c == CLt else method.recommend(c)
             optima.append({"CLt": c, "alpha": float(x[0]), "z": domain.z(x).tolist(), "CD_hat": float("nan")})
-        against_truth(optima, domain, a.preset, V, RHO, references)
+        against_truth(optima, domain, plant, V, RHO, references)
         out["offline"] = {f"{o['CLt']:.2f}": round(o["truth"].get("CD_error_pct", float("nan")), 2) for o in optima}
     say(f"seed {seed} {name}: recommended {out['recommended']['of_optimum_pct']} % of the optimum "
         f"(|CL - CLt| {out['recommended']['CL_error']}), last {out['last']['of_optimum_pct']} %"
@@ -276,9 +279,11 @@ def summarise(per: dict[str, dict[str, dict]], offline: bool) -> dict:
         rec = np.array([s["recommended"]["of_optimum_pct"] for s in seeds.values()])
         cl = np.array([s["recommended"]["CL_error"] for s in seeds.values()])
         row = {"median": float(np.nanmedian(rec)), "min": float(np.nanmin(rec)), "max": float(np.nanmax(rec)),
+               "q25": float(np.nanpercentile(rec, 25)), "q75": float(np.nanpercentile(rec, 75)),
                "CL_error_max": float(np.nanmax(cl)),
                "best_median": float(np.nanmedian([s["best"]["of_optimum_pct"] for s in seeds.values()])),
-               "search_s_median": float(np.median([s["search_s_median"] for s in seeds.values()]))}
+               "search_s_median": float(np.median([s["search_s_median"] for s in seeds.values()])),
+               "tunnel_s": float(np.median([s["tunnel_s"] for s in seeds.values()]))}
         if offline:
             clts = next(iter(seeds.values()))["offline"]
             row["offline_CD_above_optimum_pct"] = {
@@ -289,9 +294,37 @@ def summarise(per: dict[str, dict[str, dict]], offline: bool) -> dict:
     return out
 
 
+def markdown(result: dict) -> str:
+    """The summary as a Markdown table, a row per method, under the command that made it."""
+    c = result["config"]
+    seeds = c["seeds"]
+    noise = ("the balance's noise in time" if c["noise_cl"] is None
+             else f"white scatter σ_CL {c['noise_cl']}, σ_CD {c['noise_cd']}")
+    contiguous = seeds == list(range(seeds[0], seeds[-1] + 1))
+    command = result["command"].replace(" ".join(map(str, seeds)), f"$(seq {seeds[0]} {seeds[-1]})" if contiguous
+                                        else " ".join(map(str, seeds)))
+    out = [f"`{command} --markdown`", "",
+           f"Matrix {result['matrix']}, preset {c['preset']}, seeds "
+           f"{f'{seeds[0]}–{seeds[-1]}' if contiguous else ' '.join(map(str, seeds))}, {noise}; the plant's optimum at "
+           f"CLt {result['CLt']:g} saves {result['optimum']['reduction_pct']:.2f} % of the jig's drag; "
+           f"{next(iter(result['summary'].values()))['tunnel_s']:.0f} s of tunnel time a run (moves, settling, "
+           "averages, zeros). The recommended shape's true saving as a share of it:", "",
+           "| method | median [%] | quartiles [%] | worst [%] | best [%] | max abs(CL − CLt) | proposal [s] |",
+           "|---|---|---|---|---|---|---|"]
+    for name, r in result["summary"].items():
+        out.append(f"| {name} | {r['median']:.1f} | {r['q25']:.1f} – {r['q75']:.1f} | {r['min']:.1f} | {r['max']:.1f} | "
+                   f"{r['CL_error_max']:.4f} | {r['search_s_median']:.2f} |")
+    for name, r in result["summary"].items():
+        for CLt, o in r.get("offline_CD_above_optimum_pct", {}).items():
+            out.append(f"\n{name}, Table III at CLt {CLt}: true CD above the optimum's, median {o['median']:.2f} %, "
+                       f"worst {o['max']:.2f} %, within 1 % on {o['within_1pct']} of {o['seeds']} seeds")
+    return "\n".join(out) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="one line of JSON (default: indented)")
+    ap.add_argument("--markdown", action="store_true", help="the summary as a Markdown table (docs/results.md)")
     ap.add_argument("--matrix", default=str(ROOT / "matrices" / "quick.yaml"), help="the protocol (a test matrix)")
     ap.add_argument("--methods", nargs="+", default=[*METHODS, PEER], choices=[*METHODS, PEER])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
@@ -307,7 +340,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--noise-cl and --noise-cd go together, each >= 0")
     if a.move_s < 0 or a.workers < 1:
         ap.error("--move-s must be >= 0 and --workers >= 1")
-    matrix = load_matrix(a.matrix)
+    try:
+        matrix = load_matrix(a.matrix)
+    except (OSError, ValueError) as exc:  # MatrixError is a ValueError
+        ap.error(str(exc))
     opt = [p for p in matrix.phases if p.kind == "optimisation"]
     if len(opt) != 1:
         ap.error(f"{a.matrix}: the bench runs matrices with one optimisation phase (this one has {len(opt)})")
@@ -326,10 +362,12 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(a.workers) as pool:
         for name, seed, out in pool.map(_task, tasks):
             per[name][str(seed)] = out
-    result = {"config": {k: v for k, v in vars(a).items() if k != "json"}, "matrix": matrix.name,
-              "optimum": optimum, "summary": summarise(per, bool(a.offline)), "per_seed": per,
+    args = [v for v in (sys.argv[1:] if argv is None else argv) if v not in ("--json", "--markdown")]
+    result = {"command": " ".join(["python tools/bench_loop.py", *args]),  # without the output's flag
+              "config": {k: v for k, v in vars(a).items() if k not in ("json", "markdown")}, "matrix": matrix.name,
+              "CLt": CLt, "optimum": optimum, "summary": summarise(per, bool(a.offline)), "per_seed": per,
               "wall_s": round(time.monotonic() - t0, 1)}
-    print(json.dumps(result) if a.json else json.dumps(result, indent=1))
+    print(markdown(result) if a.markdown else json.dumps(result) if a.json else json.dumps(result, indent=1))
     return 0
 
 

@@ -6,13 +6,12 @@ A method learns each measured sample (`add`: physical x, [CL, CD], the time of i
 numpy: the optimiser process runs them on the rig, tools/bench_loop.py off-line on the plant.
 
 - "paper": Algorithm 1 as printed: the two RBF networks alone, CMA-ES on their mean (§III).
-- "rbf" (the default): the networks on a polynomial trend (rbf.py), CMA-ES on their mean.
-- "gp": a GP of CL and CD that models the balance's slow wander in time (gp.py); each
+- "rbf": the networks on a polynomial trend (rbf.py), CMA-ES on their mean.
+- "gp" (the default): a GP of CL and CD that models the balance's slow wander in time (gp.py); each
   sample minimises the lower confidence bound CD − kappa·σ_CD at the predicted CLt within the TE
   limit (Bayesian optimisation's LCB with the constraint handled exactly by the search), so the model's
   uncertainty draws samples where the drag could be lower; the recommendation is the optimum of the
-  final model's mean. On bench_loop's quick protocol (seeds 1–24, the balance's noise in time) it
-  ties "rbf" (median 73 against 74 % of the true optimum), so it is not yet the default.
+  final model's mean. Figures against the others: docs/results.md (tools/bench_loop.py).
 The RBF methods take their model from `model` (the trainer's on the rig, a local `Trainer` off-line).
 """
 
@@ -29,12 +28,13 @@ from .offline import PAPER_MODEL, WIDTH, Trainer, physical_predict
 from .search import search
 
 METHODS = ("gp", "rbf", "paper")
-DEFAULT = "rbf"
+DEFAULT = "gp"
 KAPPA = 1.0  # the LCB's weight on the CD std (method "gp")
 
 
 class Method(Protocol):
     name: str
+    uses_trainer: bool  # proposes on the trainer's newest model (the rig waits for it before each proposal)
 
     def add(self, x: np.ndarray, y: np.ndarray, t: float) -> None: ...
 
@@ -55,6 +55,7 @@ class Networks:
         if name not in ("rbf", "paper"):
             raise ValueError(f"Networks method {name!r} must be 'rbf' or 'paper'")
         self.name, self.domain, self.seed = name, domain, seed
+        self.uses_trainer = model is not None
         self.trainer = None if model is not None else Trainer(
             domain, seed=seed, **(PAPER_MODEL if name == "paper" else {"width": WIDTH}))
         self._model = model if model is not None else (lambda: self.trainer.model)
@@ -78,6 +79,7 @@ class GaussianProcess:
     """Method "gp": LCB samples on the GP of gp.py, the final mean's optimum recommended."""
 
     name = "gp"
+    uses_trainer = False
 
     def __init__(self, domain: Domain, seed: int = 0, kappa: float = KAPPA) -> None:
         if not kappa >= 0:

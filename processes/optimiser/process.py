@@ -8,9 +8,9 @@ with alpha = psi + eps and q∞S; publish the sample on `opt.sample` for the tra
 - misalignment: Algorithm 2 on that sweep gives eps; the sweep is reduced again with it and its
   samples inside the domain go to the trainer;
 - wandering: space-filling pseudo-random (alpha, u) within the box and the TE limit;
-- optimisation: for each sample, once the trainer's model has learnt every sample so far, the matrix's
-  method (methods.py, param `method`: "rbf" by default, "gp", "paper") proposes the next (alpha, u),
-  which is measured; at the end of the phase the method's recommendation goes to recommendations.jsonl.
+- optimisation: for each sample the optimiser's method (methods.py, param `method`: "gp" by default,
+  "rbf", "paper"; those two once the trainer's model has learnt every sample so far) proposes the
+  next (alpha, u), which is measured; at the end of the phase the method's recommendation goes to recommendations.jsonl.
 With the matrix's `zero`, wind-off zeros of the balance (before the first sample, then every `every`
 samples; tunnel.V_set through the tunnel's set queryable) track its drifting zero, which is subtracted
 before the reduction (reduction.ZeroDrift). The run's record goes to `runs/<id>/` (samples.jsonl,
@@ -84,7 +84,7 @@ class Optimiser(Process):
         "timeout_s": 60.0,  # longest wait for the table, the shape or a model
         "report": True,  # write report.md and the figures at the end
         "seed": 0,  # CMA-ES
-        "method": DEFAULT_METHOD,  # how the optimisation samples are chosen (methods.py: rbf, gp, paper)
+        "method": DEFAULT_METHOD,  # how the optimisation samples are chosen (methods.py: gp, rbf, paper)
     }
     outputs = (
         Var("opt.psi_ref", unit="deg", limits=(-20.0, 20.0), description="table angle reference: alpha - eps"),
@@ -142,7 +142,7 @@ class Optimiser(Process):
                 "session": self.bus.session_name, "launch": os.environ.get("DSIM_LAUNCH"),
                 "domain": {"alpha": list(self.domain.alpha), "u": list(self.domain.u), "q": self.domain.q,
                            "z_max": self.domain.z_max},
-                "area_m2": p["area_m2"]})
+                "area_m2": p["area_m2"], "method": p["method"], "seed": p["seed"]})
             self.say(f"run {run_id}: {self.matrix.name}, {self.matrix.samples} samples, record in {self.dir}")
         self.count0 = self.count  # for the ETA: the samples measured by this incarnation
         self.write("opt.run_dir", str(self.dir))
@@ -282,7 +282,9 @@ class Optimiser(Process):
 
     def _optimisation(self, phase: Phase, done: int) -> None:
         for k in range(done, phase.samples):
-            if self._newest_model() is None:  # every method waits for it: the report's model learns them all
+            # Algorithm 1 retrains, then searches: a method on the trainer's networks waits for the model of
+            # every sample so far; the others go on (the final model, in _finish, learns them all anyway)
+            if self.method.uses_trainer and self._newest_model() is None:
                 return
             t = time.perf_counter()
             x = self.method.propose(phase.CLt, self.count)
