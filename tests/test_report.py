@@ -265,6 +265,23 @@ def test_a_gp_run_is_reported_with_its_own_model(run_dir, template):
         assert summary["table3"][key]["alpha"] == pytest.approx(x[0], abs=1e-6) and summary["table3"][key]["feasible"]
     opt = [s for s in template[1]["samples"] if s["phase"] == "optimisation"]
     assert summary["best"]["0.65"]["i"] == opt[best_index(opt, 0.65, method.predict)]["i"]
+    # the rig's GP was fitted again at every sample, each fit from the last one's hyperparameters: the
+    # report starts from those its recommendation was made on, and reports that recommendation's model
+    rep, online = replay(run), GaussianProcess(run.domain, 3)
+    for k, (x, y, t) in enumerate(zip(rep.x, rep.y, rep.t)):
+        online.add(x, y, t)
+        if k >= 20 and k % 5 == 0:
+            online.predict(x[None])
+    x = online.recommend(0.65)
+    (run_dir / "recommendations.jsonl").write_text(json.dumps({
+        "phase_no": 3, "method": "gp", "CLt": 0.65, "alpha": float(x[0]), "u": x[1:].tolist(),
+        "z": run.domain.z(x).tolist(), "CL_hat": 0.65, "CD_hat": 0.06, "hyper": online.model.hyper}) + "\n")
+    assert final_method(load_run(run_dir)).recommend(0.65) == pytest.approx(x, abs=1e-3)
+    (run_dir / "recommendations.jsonl").write_text(json.dumps({
+        "method": "gp", "CLt": 0.65, "alpha": 1.0, "u": [0.0] * 5, "z": [0.0] * 12, "CL_hat": 0.65, "CD_hat": 0.06,
+        "hyper": [1.0]}) + "\n")
+    with pytest.raises(ValueError, match=r"recommendations.jsonl line 1: 'hyper' must be"):
+        load_run(run_dir)
     info["method"] = "simplex"
     (run_dir / "run.json").write_text(json.dumps(info))
     with pytest.raises(ValueError, match=r"run.json: method 'simplex' is not one of gp, rbf, paper"):

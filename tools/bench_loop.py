@@ -2,7 +2,7 @@
 """A test matrix's protocol off-line against the plant: how close each optimisation method gets.
 
     python tools/bench_loop.py [--json | --markdown] [--matrix matrices/quick.yaml] [--methods gp rbf paper gpbo]
-                               [--seeds 1 2 3] [--preset physical] [--offline 0.35 0.5 0.65 0.8]
+                               [--seeds 1 2 3] [--preset physical] [--CLt 0.5] [--offline 0.35 0.5 0.65 0.8]
 
 No rig and no bus. The plant (processes/windtunnel/plant.py, V 15 m/s, rho 1.225) is measured through
 the matrix's protocol (its baseline sweep, wandering and optimisation phases, their settle and average
@@ -29,6 +29,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -329,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="+", default=[*METHODS, PEER], choices=[*METHODS, PEER])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--preset", default="physical", help="the plant's preset (physical, paper)")
+    ap.add_argument("--CLt", type=float, help="the optimisation phase's target instead of the matrix's")
     ap.add_argument("--move-s", type=float, default=MOVE_S, help="s a sample takes to move, before its settle_s")
     ap.add_argument("--noise-cl", type=float, help="independent Gaussian scatter per sample instead of the balance")
     ap.add_argument("--noise-cd", type=float, help="(with --noise-cl)")
@@ -347,6 +349,10 @@ def main(argv: list[str] | None = None) -> int:
     opt = [p for p in matrix.phases if p.kind == "optimisation"]
     if len(opt) != 1:
         ap.error(f"{a.matrix}: the bench runs matrices with one optimisation phase (this one has {len(opt)})")
+    if a.CLt is not None:
+        opt = [dataclasses.replace(opt[0], CLt=a.CLt)]
+        matrix = dataclasses.replace(matrix, phases=tuple(opt[0] if p.kind == "optimisation" else p
+                                                          for p in matrix.phases))
     t0, plant, domain, CLt = time.monotonic(), Plant(preset=a.preset), Domain(), opt[0].CLt
     say(f"the plant's optimum at CLt {CLt}")
     ref = reference(plant, CLt, domain.z_max, V, RHO)

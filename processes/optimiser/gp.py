@@ -86,8 +86,9 @@ class Output:
     def _bounds(self) -> list[tuple[float, float]]:
         return ([tuple(np.log(V_BOUNDS))] * self.n_groups + [tuple(np.log(BOUNDS[k])) for k in BOUNDS])
 
-    def fit(self, X: np.ndarray, F: np.ndarray, t: np.ndarray, y: np.ndarray) -> None:
-        """X (n, dim) cube points, F (n, p) their trend features, t (n,) s, y (n,) the measured output."""
+    def fit(self, X: np.ndarray, F: np.ndarray, t: np.ndarray, y: np.ndarray, theta: np.ndarray | None = None) -> None:
+        """X (n, dim) cube points, F (n, p) their trend features, t (n,) s, y (n,) the measured output; theta:
+        log hyperparameters to start from besides the default (default: the previous fit's)."""
         mu = np.where(self.groups < 0, 0.0, F.mean(0))
         sd = F.std(0)
         sd = np.where((self.groups < 0) | (sd == 0), 1.0, sd)
@@ -125,7 +126,9 @@ class Output:
 
         # from the default start and from the previous fit's: a warm start alone can stay in a basin that
         # new samples (a local misfit of the trend) have left
-        starts = [self._theta0()] + ([self.fit_.theta] if self.fit_ is not None else [])
+        if theta is None and self.fit_ is not None:
+            theta = self.fit_.theta
+        starts = [self._theta0()] + ([np.asarray(theta, float)] if theta is not None else [])
         lo_hi = np.array(self._bounds()).T
         fits = [minimize(nll, np.clip(s, *lo_hi), jac=True, method="L-BFGS-B", bounds=self._bounds(),
                          options={"maxiter": 200}) for s in starts]
@@ -159,14 +162,23 @@ class LiftDragGP:
         self.lift = Output(drag_groups(q)[:trend_features(np.zeros((1, q + 1))).shape[1]], tau_s)
         self.drag = Output(drag_groups(q), tau_s)
 
-    def fit(self, x: np.ndarray, y: np.ndarray, t: np.ndarray) -> None:
-        """x (n, dim) physical, y (n, 2) measured [CL, CD], t (n,) s (any clock the samples share)."""
+    def fit(self, x: np.ndarray, y: np.ndarray, t: np.ndarray, hyper: dict | None = None) -> None:
+        """x (n, dim) physical, y (n, 2) measured [CL, CD], t (n,) s (any clock the samples share); hyper: a
+        `hyper` to start from besides the default (default: the previous fit's)."""
         X = self.domain.normalise(np.asarray(x, float))
         y, t = np.asarray(y, float), np.asarray(t, float)
+        hyper = hyper or {}
         F = trend_features(X)
-        self.lift.fit(X, F, t, y[:, 0])
+        self.lift.fit(X, F, t, y[:, 0], hyper.get("lift"))
         CL, _ = self.lift.predict(X, F)
-        self.drag.fit(X, drag_features(F, CL), t, y[:, 1])
+        self.drag.fit(X, drag_features(F, CL), t, y[:, 1], hyper.get("drag"))
+
+    @property
+    def hyper(self) -> dict[str, list[float]]:
+        """The fitted log hyperparameters of each output (a later fit to the same samples starting from them
+        finds the same model)."""
+        return {name: o.fit_.theta.tolist() for name, o in (("lift", self.lift), ("drag", self.drag))
+                if o.fit_ is not None}
 
     def predict(self, x: np.ndarray, std: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
         """(n, 2) [CL, CD] of physical points x (n, dim) and, with std, their (n, 2) standard deviations."""

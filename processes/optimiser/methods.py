@@ -81,10 +81,12 @@ class GaussianProcess:
     name = "gp"
     uses_trainer = False
 
-    def __init__(self, domain: Domain, seed: int = 0, kappa: float = KAPPA) -> None:
+    def __init__(self, domain: Domain, seed: int = 0, kappa: float = KAPPA, hyper: dict | None = None) -> None:
+        """hyper: LiftDragGP.hyper of an earlier fit to the same samples, the first fit's start (the report
+        refits the run's final model from the one its recommendation was made on)."""
         if not kappa >= 0:
             raise ValueError(f"kappa = {kappa} must be >= 0")
-        self.domain, self.seed, self.kappa = domain, seed, kappa
+        self.domain, self.seed, self.kappa, self._hyper = domain, seed, kappa, hyper
         self.model = LiftDragGP(domain)
         self.x: list[np.ndarray] = []
         self.y: list[np.ndarray] = []
@@ -101,8 +103,8 @@ class GaussianProcess:
 
     def _fit(self) -> None:
         if self._fitted != len(self.x):
-            self.model.fit(np.array(self.x), np.array(self.y), np.array(self.t))
-            self._fitted = len(self.x)
+            self.model.fit(np.array(self.x), np.array(self.y), np.array(self.t), self._hyper)
+            self._fitted, self._hyper = len(self.x), None
 
     def propose(self, CLt: float, k: int) -> np.ndarray:
         self._fit()

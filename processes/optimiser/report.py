@@ -48,7 +48,7 @@ from processes.wing.shape import z_of_u
 from .cost import J
 from .domain import Domain
 from .matrix import Phase, parse_matrix
-from .methods import METHODS, Method, make
+from .methods import METHODS, GaussianProcess, Method, make
 from .offline import HOLD_OUT, PAPER_MODEL, WIDTH, replay_training
 from .reduction import JigPolar, ZeroDrift, drag_reduction
 
@@ -146,6 +146,11 @@ def _recommendation_schema(q: int) -> dict[str, Check]:
             "CD_hat": NUM}
 
 
+HYPER: Check = ("an object of lift and drag log hyperparameters (numbers)",
+                lambda v: isinstance(v, dict) and set(v) <= {"lift", "drag"}
+                and all(isinstance(t, list) and all(_is_num(x) for x in t) for t in v.values()))
+
+
 def _sample_schema(q: int) -> dict[str, Check]:
     return {"i": INT, "phase": (f"one of {', '.join(PHASES)}", lambda v: v in PHASES), "CLt": _nullable(NUM),
             "psi": NUM, "eps": NUM, "alpha": NUM, "u_cmd": _vec(q), "z_ref": _vec(N_ACTUATORS),
@@ -211,6 +216,9 @@ def load_run(run_dir: str | Path) -> Run:
     training = _read_jsonl(d / "training.jsonl", TRAINING_SCHEMA)
     zeros = _read_jsonl(d / "zeros.jsonl", ZERO_SCHEMA)
     recommendations = _read_jsonl(d / "recommendations.jsonl", _recommendation_schema(domain.q))
+    for k, r in enumerate(recommendations):
+        if "hyper" in r:
+            _check(r, {"hyper": HYPER}, f"{d / 'recommendations.jsonl'} line {k + 1}")
     return Run(d, info, domain, phases, samples, counts, baseline_at, baseline, misalignment, training, zeros,
                _load_model(d / "model.npz", domain), _load_truth(d / "truth.json", domain), recommendations)
 
@@ -308,15 +316,17 @@ def replay(run: Run, fraction: float = HOLD_OUT, seed: int = 0) -> Replay:
 
 def final_method(run: Run, rep: Replay | None = None) -> Method | None:
     """The run's method (`Run.method`) on its final model: "rbf" and "paper" on model.npz (None without
-    it), "gp" fitted to the training stream `rep` (default: `replay(run)`) at its times (None without
-    samples, or where the record has no times)."""
+    it), "gp" fitted to the training stream `rep` (default: `replay(run)`) at its times from the
+    hyperparameters of the run's last recommendation, so that it is the model that recommendation was
+    made on (None without samples, or where the record has no times)."""
     if run.method != "gp":
         return None if run.model is None else make(run.method, run.domain, int(run.info.get("seed", 0)),
                                                    model=lambda: run.model)
     rep = replay(run) if rep is None else rep
     if len(rep.x) == 0 or not np.all(np.isfinite(rep.t)):
         return None
-    method = make("gp", run.domain, int(run.info.get("seed", 0)))
+    hyper = next((r["hyper"] for r in reversed(run.recommendations) if "hyper" in r), None)
+    method = GaussianProcess(run.domain, int(run.info.get("seed", 0)), hyper=hyper)
     for x, y, t in zip(rep.x, rep.y, rep.t):
         method.add(x, y, float(t))
     return method
