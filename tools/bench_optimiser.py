@@ -13,6 +13,8 @@ does (processes/optimiser/offline.py: one iteration per sample). Measured, media
   CLt 0.35/0.5/0.65/0.8, one run per seed: seconds, generations, evaluations, stop reasons;
 - training both networks for one iteration (25 epochs, all samples), continuing from the trained state;
 - both networks on 150 points;
+- a proposal of the default method, gp: one sample more learnt (the GP fitted again) and its LCB searched,
+  at 200 samples (the paper's protocol has 183);
 - the optimum's quality against the best found on the same networks by 40 SLSQP runs from space-filling
   feasible starts (search.py's polish) and 10 CMA-ES runs with lambda 600 and a 1e-12 rule: the J and
   CD differences of the default search to that best (median, max over seeds), and of the paper's penalty
@@ -42,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from processes.optimiser.domain import Domain  # noqa: E402
+from processes.optimiser.methods import make  # noqa: E402
 from processes.optimiser.offline import physical_predict, replay_training  # noqa: E402
 from processes.optimiser.search import Predict, SearchResult, _polish, _Scorer, search  # noqa: E402
 from processes.optimiser.wander import wander  # noqa: E402
@@ -57,7 +60,9 @@ NOISE = (0.004, 0.0008)  # sigma of CL, CD: the rig's 40 s average (processes/ba
 CLTS = (0.35, 0.50, 0.65, 0.80)
 CLT_MAIN = 0.65  # the paper's online optimisation
 SLSQP_STARTS, BIG_RUNS, BIG_POPSIZE, BIG_TOL = 40, 10, 600, 1e-12
-TARGETS = {"search_median_s": 0.2, "search_p95_s": 0.5, "train_median_s": 0.15, "predict_median_ms": 0.5}
+TARGETS = {"search_median_s": 0.2, "search_p95_s": 0.5, "train_median_s": 0.15, "predict_median_ms": 0.5,
+           "proposal_median_s": 1.0}
+PROPOSAL_SAMPLES, SAMPLE_S = 200, 3.1  # the gp proposal's bench: samples learnt, s between their averages
 PAPER = {"search_mean_s": 6.6, "search_p95_s": 9.8, "train_mean_s": 3.0, "train_p95_s": 3.2}
 
 
@@ -65,12 +70,12 @@ def say(msg: str) -> None:
     print(f"[bench_optimiser] {msg}", file=sys.stderr, flush=True)
 
 
-def plant_samples(domain: Domain, seed: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def plant_samples(domain: Domain, seed: int, wandering: int = WANDERING) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(x (n, dim), y (n, 2), phase per sample): jig points, then wandering, measured on the plant with noise."""
     plant, rng = Plant(), np.random.default_rng(seed)
     jig = np.column_stack([np.linspace(*domain.alpha, JIG), np.zeros((JIG, domain.q))])
-    X = np.vstack([jig, wander(domain, WANDERING, seed)])
-    phases = ["baseline"] * JIG + ["wandering"] * WANDERING
+    X = np.vstack([jig, wander(domain, wandering, seed)])
+    phases = ["baseline"] * JIG + ["wandering"] * wandering
     keep, Y = [], []
     for i, x in enumerate(X):
         try:
@@ -132,6 +137,25 @@ def time_calls(fn, repeats: int) -> list[float]:
     return out
 
 
+def proposals(domain: Domain, seed: int, repeats: int) -> dict:
+    """Seconds of `repeats` gp proposals (methods.py, the default) as on the rig: each learns one sample more
+    (the GP fitted again, from its last fit) and searches its LCB, from PROPOSAL_SAMPLES samples on."""
+    x, y, _ = plant_samples(domain, seed, PROPOSAL_SAMPLES + repeats + 1 - JIG + 20)  # + the stalled ones
+    if len(x) < PROPOSAL_SAMPLES + repeats + 1:
+        raise RuntimeError(f"only {len(x)} plant samples for {PROPOSAL_SAMPLES} + {repeats + 1} proposals")
+    method = make("gp", domain, seed)
+    for k in range(PROPOSAL_SAMPLES):
+        method.add(x[k], y[k], SAMPLE_S * k)
+    method.propose(CLT_MAIN, 0)  # the fit that a run has made by then (from the default start)
+    seconds = []
+    for k in range(PROPOSAL_SAMPLES, PROPOSAL_SAMPLES + repeats):
+        t = time.perf_counter()
+        method.add(x[k], y[k], SAMPLE_S * k)
+        method.propose(CLT_MAIN, k)
+        seconds.append(time.perf_counter() - t)
+    return stats(seconds) | {"samples": PROPOSAL_SAMPLES}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="one line of JSON")
@@ -167,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     copy = OnboardModel.from_arrays(model.to_arrays())  # trained on: the searches below use the model
     train = stats(time_calls(lambda: copy.train(xn, y), args.repeats)) | {"samples": len(x)}
 
+    say(f"gp proposals: a sample more, the GP fitted again and its LCB searched, at {PROPOSAL_SAMPLES} samples")
+    proposal = proposals(domain, args.seed, args.repeats)
+
     searches, quality, pooled = {}, {}, []
     for CLt in CLTS:
         say(f"CLt {CLt}: {args.repeats} searches, exact and penalty; the best found")
@@ -185,9 +212,10 @@ def main(argv: list[str] | None = None) -> int:
               "search_all_CLt_p95": all_s["p95"] <= TARGETS["search_p95_s"],
               "search_converged": searches["all"]["stop"] == {"tol": len(pooled)},
               "train_median": train["median"] <= TARGETS["train_median_s"],
-              "predict_median": predict_ms["median"] <= TARGETS["predict_median_ms"]}
+              "predict_median": predict_ms["median"] <= TARGETS["predict_median_ms"],
+              "proposal_median": proposal["median"] <= TARGETS["proposal_median_s"]}
     report = {"seed": args.seed, "repeats": args.repeats, "exp": kernels.SIMD, "threads": kernels.THREADS, "data": data,
-              "search": searches, "train_s": train,
+              "search": searches, "train_s": train, "gp_proposal_s": proposal,
               "predict_ms": predict_ms, "quality": quality, "targets": TARGETS, "paper": PAPER,
               "pass": passed, "all_pass": all(passed.values()), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps(report) if args.json else json.dumps(report, indent=2))
