@@ -301,20 +301,20 @@ def markdown(result: dict) -> str:
     seeds = c["seeds"]
     noise = ("the balance's noise in time" if c["noise_cl"] is None
              else f"white scatter σ_CL {c['noise_cl']}, σ_CD {c['noise_cd']}")
-    contiguous = seeds == list(range(seeds[0], seeds[-1] + 1))
-    command = result["command"].replace(" ".join(map(str, seeds)), f"$(seq {seeds[0]} {seeds[-1]})" if contiguous
-                                        else " ".join(map(str, seeds)))
+    listed, command = " ".join(map(str, seeds)), result["command"]
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):  # a range: as the shell would write it
+        command = command.replace(listed, f"$(seq {seeds[0]} {seeds[-1]})")
+        listed = f"{seeds[0]}–{seeds[-1]}"
     out = [f"`{command} --markdown`", "",
-           f"Matrix {result['matrix']}, preset {c['preset']}, seeds "
-           f"{f'{seeds[0]}–{seeds[-1]}' if contiguous else ' '.join(map(str, seeds))}, {noise}; the plant's optimum at "
+           f"Matrix {result['matrix']}, preset {c['preset']}, seeds {listed}, {noise}; the plant's optimum at "
            f"CLt {result['CLt']:g} saves {result['optimum']['reduction_pct']:.2f} % of the jig's drag; "
            f"{next(iter(result['summary'].values()))['tunnel_s']:.0f} s of tunnel time a run (moves, settling, "
            "averages, zeros). The recommended shape's true saving as a share of it:", "",
            "| method | median [%] | quartiles [%] | worst [%] | best [%] | max abs(CL − CLt) | proposal [s] |",
            "|---|---|---|---|---|---|---|"]
     for name, r in result["summary"].items():
-        out.append(f"| {name} | {r['median']:.1f} | {r['q25']:.1f} – {r['q75']:.1f} | {r['min']:.1f} | {r['max']:.1f} | "
-                   f"{r['CL_error_max']:.4f} | {r['search_s_median']:.2f} |")
+        out.append(f"| {name} | {r['median']:.1f} | {r['q25']:.1f} – {r['q75']:.1f} | {r['min']:.1f} | "
+                   f"{r['max']:.1f} | {r['CL_error_max']:.4f} | {r['search_s_median']:.2f} |")
     for name, r in result["summary"].items():
         for CLt, o in r.get("offline_CD_above_optimum_pct", {}).items():
             out.append(f"\n{name}, Table III at CLt {CLt}: true CD above the optimum's, median {o['median']:.2f} %, "

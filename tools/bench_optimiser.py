@@ -140,9 +140,10 @@ def time_calls(fn, repeats: int) -> list[float]:
 def proposals(domain: Domain, seed: int, repeats: int) -> dict:
     """Seconds of `repeats` gp proposals (methods.py, the default) as on the rig: each learns one sample more
     (the GP fitted again, from its last fit) and searches its LCB, from PROPOSAL_SAMPLES samples on."""
-    x, y, _ = plant_samples(domain, seed, PROPOSAL_SAMPLES + repeats + 1 - JIG + 20)  # + the stalled ones
-    if len(x) < PROPOSAL_SAMPLES + repeats + 1:
-        raise RuntimeError(f"only {len(x)} plant samples for {PROPOSAL_SAMPLES} + {repeats + 1} proposals")
+    need = PROPOSAL_SAMPLES + repeats
+    x, y, _ = plant_samples(domain, seed, need - JIG + 20)  # 20 more: some stall
+    if len(x) < need:
+        raise RuntimeError(f"only {len(x)} plant samples for {PROPOSAL_SAMPLES} + {repeats} proposals")
     method = make("gp", domain, seed)
     for k in range(PROPOSAL_SAMPLES):
         method.add(x[k], y[k], SAMPLE_S * k)

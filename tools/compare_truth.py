@@ -33,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dsim.config import ConfigError, load  # noqa: E402
-from processes.optimiser.report import TABLE3_CLTS, load_run, write_report  # noqa: E402
+from processes.optimiser.report import (TABLE3_CLTS, best_index, final_method, load_run, optima,  # noqa: E402
+                                        write_report)
 from processes.windtunnel.liftingline import LiftingLineError  # noqa: E402
 from processes.windtunnel.optimum import reference  # noqa: E402
 from processes.windtunnel.plant import Plant, TrimError  # noqa: E402
@@ -90,15 +91,16 @@ def truth(run_dir: Path, plant: Plant, eps_true: float) -> dict:
                             "z": r["z"], "reduction_pct": r["reduction_pct"]}
                for CLt, r in references.items() if CLt in {float(s["CLt"]) for s in opt}}
     table3_true = {}
-    report = write_report(run_dir)  # Table III of the final model, before the truth is known
-    if report["table3"]:
-        optima = [{"CLt": r["CLt"], "alpha": r["alpha"], "z": r["z"], "CD_hat": r["CD"]} for r in report["table3"].values()]
-        against_truth(optima, run.domain, plant, V, rho, references)
-        table3_true = {f"{o['CLt']:g}": {"CD_error_pct": o["truth"].get("CD_error_pct")} for o in optima}
+    method = final_method(run)  # the report's final model: its Table III and its rating of the samples
+    if method is not None:
+        table3 = [o | {"CD_hat": o["CD"]} for o in optima(method, run.domain, TABLE3_CLTS)]
+        against_truth(table3, run.domain, plant, V, rho, references)
+        table3_true = {f"{o['CLt']:g}": {"CD_error_pct": o["truth"].get("CD_error_pct")} for o in table3}
     best_true = None
-    if opt and report["best"]:  # the first optimisation phase's best measured sample, as the report rates it
+    if opt:  # the first optimisation phase's best measured sample, as the report rates it
         CLt = float(opt[0]["CLt"])
-        best = run.samples[report["best"][f"{CLt:g}"]["i"]]
+        first = [s for s in opt if float(s["CLt"]) == CLt]
+        best = first[best_index(first, CLt, None if method is None else method.predict)]
         best_true = {"i": best["i"], "CLt": CLt,
                      **_at(plant, best["psi"] + eps_true, np.array(best["z_ref"]), best["V"], best["rho"])}
     return {"eps_true": eps_true, "V": V, "rho": rho, "optimum": optimum, "best_true": best_true,

@@ -44,6 +44,8 @@ class Method(Protocol):
 
     def predict(self, X: np.ndarray) -> np.ndarray: ...
 
+    def record(self) -> dict: ...  # what a recommendation's record keeps to rebuild this model (report.final_method)
+
 
 class Networks:
     """The RBF methods ("paper", "rbf"): CMA-ES on the mean of the newest onboard model.
@@ -73,6 +75,9 @@ class Networks:
     def predict(self, X: np.ndarray) -> np.ndarray:
         """(n, 2) [CL, CD] the newest model predicts at physical X (n, dim)."""
         return physical_predict(self._model(), self.domain)(X)
+
+    def record(self) -> dict:
+        return {}  # the trainer's model.npz is the record
 
 
 class GaussianProcess:
@@ -118,6 +123,11 @@ class GaussianProcess:
         """(n, 2) [CL, CD] the GP's mean at physical X (n, dim)."""
         self._fit()
         return self.model.predict(X)[0]
+
+    def record(self) -> dict:
+        """The fitted hyperparameters: the report's refit starts from them (`hyper`)."""
+        self._fit()
+        return {"hyper": self.model.hyper}
 
 
 def _recommend_rng(seed: int) -> np.random.Generator:

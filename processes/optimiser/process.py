@@ -300,7 +300,7 @@ class Optimiser(Process):
             "phase_no": self.phase_no, "method": self.method.name, "CLt": phase.CLt, "alpha": float(x[0]),
             "u": x[1:].tolist(),
             "z": self.domain.z(x).tolist(), "CL_hat": CL, "CD_hat": CD,
-            **({"hyper": self.method.model.hyper} if self.method.name == "gp" else {})})
+            **self.method.record()})
         self.say(f"{self.method.name} recommends alpha {x[0]:+.2f} deg, u [{', '.join(f'{v:+.2f}' for v in x[1:])}] mm "
                  f"at CLt {phase.CLt} (model: CL {CL:.4f}, CD {CD:.5f})")
 

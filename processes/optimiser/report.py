@@ -385,12 +385,6 @@ def _points(samples: Sequence[dict]) -> np.ndarray:
     return np.array([[s["alpha"], *s["u_cmd"]] for s in samples], float)
 
 
-def final_predict(run: Run) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The run's final model as `best_index` rates samples with it (`final_method`; None without one)."""
-    method = final_method(run)
-    return None if method is None else method.predict
-
-
 def _best(groups: dict[float, list[dict]], polar: JigPolar | None,
           predict: Callable[[np.ndarray], np.ndarray] | None) -> dict[str, dict]:
     """Per CLt, the best measured sample (`best_index`), with its drag reduction at its CL."""
@@ -438,20 +432,27 @@ def _table2(final: OnboardModel, rep: Replay, domain: Domain) -> dict | None:
     return out
 
 
-def _table3(method: Method, domain: Domain, polar: JigPolar | None, CLts: Sequence[float]) -> dict[str, dict]:
-    """Paper Table III: the final model's recommendation at each CLt, its L/D, alpha and CD reduction at CLt."""
-    out = {}
+def optima(method: Method, domain: Domain, CLts: Sequence[float] = TABLE3_CLTS) -> list[dict]:
+    """The method's recommendation at each CLt: its alpha, u, z, feasibility and the model's CL and CD there."""
+    out = []
     for CLt in CLts:
         x = method.recommend(float(CLt))
         CL, CD = (float(v) for v in method.predict(x[None])[0])
-        paper = PAPER_TABLE3.get(round(float(CLt), 6))
-        out[_key(CLt)] = {"CLt": float(CLt), "CL": CL, "CD": CD, "LD": float(np.divide(CL, CD)),
-                          "alpha": float(x[0]), "u": x[1:].tolist(), "z": domain.z(x).tolist(),
-                          "CD_jig": float(_jig(polar, CLt)),
-                          "reduction_pct": _pct(drag_reduction(CLt, CD, polar)) if polar else math.nan,
-                          "feasible": bool(domain.feasible(x)),
-                          "paper": None if paper is None else dict(zip(("CD", "LD", "alpha", "reduction_pct"),
-                                                                        paper, strict=True))}
+        out.append({"CLt": float(CLt), "CL": CL, "CD": CD, "alpha": float(x[0]), "u": x[1:].tolist(),
+                    "z": domain.z(x).tolist(), "feasible": bool(domain.feasible(x))})
+    return out
+
+
+def _table3(method: Method, domain: Domain, polar: JigPolar | None, CLts: Sequence[float]) -> dict[str, dict]:
+    """Paper Table III: the final model's recommendation at each CLt (`optima`), its L/D and CD reduction at CLt."""
+    out = {}
+    for o in optima(method, domain, CLts):
+        CLt = o["CLt"]
+        paper = PAPER_TABLE3.get(round(CLt, 6))
+        out[_key(CLt)] = o | {"LD": float(np.divide(o["CL"], o["CD"])), "CD_jig": float(_jig(polar, CLt)),
+                              "reduction_pct": _pct(drag_reduction(CLt, o["CD"], polar)) if polar else math.nan,
+                              "paper": None if paper is None else dict(zip(("CD", "LD", "alpha", "reduction_pct"),
+                                                                            paper, strict=True))}
     return out
 
 
